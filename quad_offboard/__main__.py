@@ -1,0 +1,5 @@
+import sys
+
+from quad_offboard.cli import main
+
+sys.exit(main())

@@ -1,0 +1,151 @@
+"""Scenario files (``config/scenarios/*.yaml``): one description read by ``quad-offboard simulate``,
+``quad-offboard fly`` (the reference side) and ``quad-sitl --scenario`` (the truth side).
+
+Frames: positions are NED metres in the *scenario frame*, whose origin is the point the paper calls
+"the origin"; in the SITL that point is ``spawn_altitude_m`` above the ground below home, i.e. at
+local NED (0, 0, -spawn_altitude_m). Scenario time t = 0 is the instant the controller takes over
+(in-process: the start of the run; on a vehicle: when the vehicle is both armed and in OFFBOARD).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+
+from quad_offboard.config import ConfigError, build_dataclass, load_yaml, resolve_config
+
+EventKind = Literal["force_pulse", "force_step", "torque_pulse", "torque_step", "mass_step", "motor_efficiency"]
+
+
+@dataclass(frozen=True)
+class TruthSpec:
+    """The true plant relative to the controller's estimates (paper §5: m and J at 110 %)."""
+
+    vehicle: str = "paper"
+    mass_scale: float = 1.0
+    inertia_scale: float = 1.0
+
+
+@dataclass(frozen=True)
+class InitialState:
+    """Initial state in the scenario frame (NED, degrees for angles)."""
+
+    position_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    velocity_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    attitude_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    euler_rates_deg_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    def as_state(self) -> np.ndarray:
+        """x_p (eq. 6) in SI units: [pos, att (rad), vel, Euler rates (rad/s)]."""
+        return np.concatenate([
+            np.asarray(self.position_m, float), np.radians(self.attitude_deg),
+            np.asarray(self.velocity_m_s, float), np.radians(self.euler_rates_deg_s),
+        ])
+
+
+@dataclass(frozen=True)
+class Event:
+    """A scripted event at scenario time ``t_s``.
+
+    kinds and ``value``:
+      * ``force_pulse`` / ``force_step``: [Fx, Fy, Fz] N in NED (z down), pulse lasts ``duration_s``;
+      * ``torque_pulse`` / ``torque_step``: [Mx, My, Mz] N m in the body frame;
+      * ``mass_step``: [factor], true mass multiplied by factor from t_s on (payload);
+      * ``motor_efficiency``: [motor index 1..4, efficiency 0..1], thrust and torque of that rotor scaled.
+    """
+
+    t_s: float
+    kind: EventKind
+    value: tuple[float, ...]
+    duration_s: float = 0.0
+
+    def __post_init__(self) -> None:
+        need = {"force_pulse": 3, "force_step": 3, "torque_pulse": 3, "torque_step": 3,
+                "mass_step": 1, "motor_efficiency": 2}[self.kind]
+        if len(self.value) != need:
+            raise ConfigError(f"event {self.kind} at t={self.t_s}: value needs {need} numbers, got {list(self.value)}")
+        if self.kind.endswith("_pulse") and self.duration_s <= 0:
+            raise ConfigError(f"event {self.kind} at t={self.t_s}: a pulse needs duration_s > 0")
+        if self.kind == "mass_step" and self.value[0] <= 0:
+            raise ConfigError(f"event mass_step at t={self.t_s}: factor must be positive")
+        if self.kind == "motor_efficiency" and (int(self.value[0]) not in (1, 2, 3, 4) or not 0 <= self.value[1] <= 1):
+            raise ConfigError(f"event motor_efficiency at t={self.t_s}: value is [motor 1..4, efficiency 0..1]")
+
+
+@dataclass(frozen=True)
+class Disturbance:
+    """What the scripted events impose at one instant."""
+
+    force_ned: np.ndarray
+    torque_body: np.ndarray
+    mass_factor: float
+    motor_efficiency: np.ndarray
+
+
+def disturbance_at(events: tuple[Event, ...] | list[Event], t: float) -> Disturbance:
+    """Evaluate the scripted events at scenario time *t* (the single implementation used by the
+    in-process simulation and the SITL)."""
+    force = np.zeros(3)
+    torque = np.zeros(3)
+    mass = 1.0
+    eff = np.ones(4)
+    for ev in events:
+        if t < ev.t_s:
+            continue
+        active_pulse = t < ev.t_s + ev.duration_s
+        if ev.kind == "force_step" or (ev.kind == "force_pulse" and active_pulse):
+            force += ev.value
+        elif ev.kind == "torque_step" or (ev.kind == "torque_pulse" and active_pulse):
+            torque += ev.value
+        elif ev.kind == "mass_step":
+            mass *= ev.value[0]
+        elif ev.kind == "motor_efficiency":
+            eff[int(ev.value[0]) - 1] = ev.value[1]
+    return Disturbance(force, torque, mass, eff)
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A flight: the true plant, where it starts, what it is asked to do, what happens to it.
+
+    ``reference`` is parsed by :mod:`quad_offboard.trajectories` (``type`` selects the trajectory);
+    ``metrics`` selects the step or path metric set; ``heading_deg`` is the design operating point.
+    """
+
+    name: str
+    description: str = ""
+    duration_s: float = 20.0
+    metrics: Literal["step", "path"] = "path"
+    heading_deg: float = 0.0
+    spawn_altitude_m: float = 10.0
+    truth: TruthSpec = field(default_factory=TruthSpec)
+    initial_state: InitialState = field(default_factory=InitialState)
+    reference: dict[str, Any] = field(default_factory=lambda: {"type": "hover"})
+    events: tuple[Event, ...] = ()
+
+    def __post_init__(self) -> None:
+        if self.duration_s <= 0:
+            raise ConfigError(f"scenario {self.name}: duration_s must be positive")
+        if self.spawn_altitude_m < 0:
+            raise ConfigError(f"scenario {self.name}: spawn_altitude_m must be >= 0")
+        if "type" not in self.reference:
+            raise ConfigError(f"scenario {self.name}: reference needs a 'type'")
+
+    @property
+    def origin_local_ned(self) -> np.ndarray:
+        """The scenario origin in the vehicle's local NED frame (home on the ground)."""
+        return np.array([0.0, 0.0, -self.spawn_altitude_m])
+
+
+def load_scenario(name_or_path: str | Path) -> Scenario:
+    """Load a scenario by name (``config/scenarios/NAME.yaml``) or path, with actionable errors."""
+    path = resolve_config(name_or_path, "scenarios")
+    data = load_yaml(path)
+    data.setdefault("name", path.stem)
+    try:
+        return build_dataclass(Scenario, data)
+    except ConfigError as exc:
+        raise ConfigError(f"{path}: {exc}") from exc
