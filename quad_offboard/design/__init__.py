@@ -1,5 +1,6 @@
 """Design maths: linear plants, interactor, high-frequency gain, nominal gains (eq. 17-27, 47-59)."""
 
+from quad_offboard.design.lds import lds_decomposition, lds_signs, ldu_decomposition, leading_principal_minors
 from quad_offboard.design.nominal import (
     DesignError,
     NominalDesign,
@@ -13,5 +14,6 @@ from quad_offboard.design.plant import LinearPlant, quadrotor_plant, rate_plant
 
 __all__ = [
     "DesignError", "LinearPlant", "NominalDesign", "high_frequency_gain", "interactor_degrees",
-    "k0_matrix", "modified_interactor", "nominal_design", "quadrotor_plant", "rate_plant",
+    "k0_matrix", "lds_decomposition", "lds_signs", "ldu_decomposition", "leading_principal_minors",
+    "modified_interactor", "nominal_design", "quadrotor_plant", "rate_plant",
 ]

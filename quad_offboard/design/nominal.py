@@ -37,7 +37,8 @@ def interactor_degrees(plant: LinearPlant, tol: float = 1e-9) -> list[int]:
                 break
         else:
             raise DesignError(
-                f"output {plant.output_names[i]!r} is not reachable from any input (c_i A^k B = 0 for all k < n): "
+                f"output {plant.output_names[i]!r} is not reachable from any input "
+                "(c_i A^k B = 0 for all k < n): "
                 "G(s) has a zero row, so no interactor exists"
             )
     return degrees
@@ -46,7 +47,8 @@ def interactor_degrees(plant: LinearPlant, tol: float = 1e-9) -> list[int]:
 def high_frequency_gain(plant: LinearPlant, degrees: Sequence[int] | None = None) -> np.ndarray:
     """K_p = lim_{s->inf} xi(s) G(s) (eq. 52): row i is c_i A^{l_i - 1} B."""
     degrees = list(degrees) if degrees is not None else interactor_degrees(plant)
-    return np.vstack([plant.C[i] @ np.linalg.matrix_power(plant.A, l - 1) @ plant.B for i, l in enumerate(degrees)])
+    A, B, C = plant.A, plant.B, plant.C
+    return np.vstack([C[i] @ np.linalg.matrix_power(A, l - 1) @ B for i, l in enumerate(degrees)])
 
 
 def pole_polynomial(poles: Sequence[complex]) -> np.ndarray:
