@@ -133,6 +133,16 @@ class Scenario:
             raise ConfigError(f"scenario {self.name}: spawn_altitude_m must be >= 0")
         if "type" not in self.reference:
             raise ConfigError(f"scenario {self.name}: reference needs a 'type'")
+        from quad_offboard.trajectories import parse_reference  # checks the reference's keys now, not mid-run
+
+        parse_reference(self.reference, f"scenario {self.name}: reference")
+
+    def trajectory(self):
+        """The :class:`quad_offboard.trajectories.Trajectory` of ``reference`` (headings default to
+        ``heading_deg``)."""
+        from quad_offboard.trajectories import build_trajectory
+
+        return build_trajectory(self.reference, self.heading_deg, f"scenario {self.name}: reference")
 
     @property
     def origin_local_ned(self) -> np.ndarray:
