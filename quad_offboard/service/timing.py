@@ -1,0 +1,71 @@
+"""Drift-free fixed-rate scheduling on the asyncio loop clock, and the loop-timing statistics.
+
+Deadlines are absolute: tick k is due at ``t0 + k * period`` on ``loop.time()``, so a late wake-up
+never shifts later ticks (no accumulated drift). A tick that falls a whole period behind is skipped
+(counted as an overrun) and the loop rejoins the grid.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass
+class TimingStats:
+    """Loop jitter (wake-up lateness against the deadline) and telemetry-to-setpoint latency, in s."""
+
+    jitter_s: list[float] = field(default_factory=list)
+    latency_s: list[float] = field(default_factory=list)
+    overruns: int = 0
+
+    @staticmethod
+    def _pct(values: list[float], q: float) -> float:
+        return float(np.percentile(values, q)) if values else math.nan
+
+    def summary_ms(self) -> dict[str, float]:
+        """p50/p99/max of jitter and latency in milliseconds, plus the overrun count."""
+        return {
+            "loop_jitter_p50_ms": 1e3 * self._pct(self.jitter_s, 50),
+            "loop_jitter_p99_ms": 1e3 * self._pct(self.jitter_s, 99),
+            "loop_jitter_max_ms": 1e3 * (max(self.jitter_s) if self.jitter_s else math.nan),
+            "latency_p50_ms": 1e3 * self._pct(self.latency_s, 50),
+            "latency_p99_ms": 1e3 * self._pct(self.latency_s, 99),
+            "latency_max_ms": 1e3 * (max(self.latency_s) if self.latency_s else math.nan),
+            "loop_overruns": float(self.overruns),
+        }
+
+
+class FixedRateClock:
+    """Absolute-deadline ticker: ``await clock.tick()`` returns the tick index k."""
+
+    def __init__(self, period_s: float, stats: TimingStats | None = None,
+                 loop: asyncio.AbstractEventLoop | None = None) -> None:
+        if not period_s > 0:
+            raise ValueError(f"period must be positive, got {period_s}")
+        self.period_s = float(period_s)
+        self.stats = stats if stats is not None else TimingStats()
+        self._loop = loop or asyncio.get_running_loop()
+        self.t0 = self._loop.time()
+        self.k = -1
+
+    def deadline(self, k: int) -> float:
+        """Loop time at which tick *k* is due."""
+        return self.t0 + k * self.period_s
+
+    async def tick(self) -> int:
+        """Sleep until the next deadline and return its index (skipping ticks already missed)."""
+        self.k += 1
+        now = self._loop.time()
+        behind = int((now - self.deadline(self.k)) // self.period_s)
+        if behind >= 1:
+            self.stats.overruns += behind
+            self.k += behind
+        due = self.deadline(self.k)
+        if due > now:
+            await asyncio.sleep(due - now)
+        self.stats.jitter_s.append(max(0.0, self._loop.time() - due))
+        return self.k

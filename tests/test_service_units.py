@@ -1,0 +1,164 @@
+"""Unit tests of the offboard service's pure parts: setpoint mapping, supervisor checks, ticker."""
+
+from __future__ import annotations
+
+import asyncio
+import math
+
+import numpy as np
+import pytest
+from pymavlink.dialects.v20 import common as mavlink
+
+from quad_offboard.service.outputs import (
+    ATTITUDE_IGNORE,
+    NonFiniteSetpoint,
+    OutputLimits,
+    actuator_controls,
+    attitude_rate_target,
+    encode_setpoint,
+    hover_setpoint,
+)
+from quad_offboard.service.supervisor import (
+    SafetyConfig,
+    Supervisor,
+    check_command,
+    check_state,
+    check_telemetry,
+)
+from quad_offboard.service.timing import FixedRateClock, TimingStats
+from quad_offboard.vehicle.params import load_vehicle
+
+P = load_vehicle("paper")
+ORIGIN = np.array([0.0, 0.0, -10.0])
+
+
+def test_actuator_controls_normalise_with_the_documented_maxima():
+    u = np.array([-P.hover_thrust_n, 0.3 * P.roll_torque_max_nm, -0.2 * P.pitch_torque_max_nm,
+                  0.5 * P.yaw_torque_max_nm])
+    sp = actuator_controls(u, P)
+    assert sp.controls[:4] == pytest.approx([0.3, -0.2, 0.5, P.hover_throttle])
+    assert sp.controls[4:] == (0.0, 0.0, 0.0, 0.0)
+    assert not sp.any_saturated
+    sat = actuator_controls(np.array([-2 * P.thrust_max_n, 3 * P.roll_torque_max_nm, 0, 0]), P)
+    assert sat.controls[3] == 1.0 and sat.controls[0] == 1.0
+    assert sat.saturated == (True, True, False, False)
+    up = actuator_controls(np.array([+1.0, 0, 0, 0]), P)  # F_z down: rotors cannot push
+    assert up.controls[3] == 0.0 and up.saturated[0]
+
+
+def test_rates_output_thrust_scale_and_rate_clip():
+    lim = OutputLimits(body_rate_max_rad_s=(1.0, 1.0, 0.5))
+    sp = attitude_rate_target(np.array([-P.hover_thrust_n, 0.2, -3.0, 0.7]), P, lim)
+    assert sp.thrust == pytest.approx(P.hover_throttle)
+    assert sp.body_rates == pytest.approx((0.2, -1.0, 0.5))
+    assert sp.saturated == (False, False, True, True)
+
+
+def test_thrust_window_of_the_limits_is_applied():
+    lim = OutputLimits(thrust_min=0.1, thrust_max=0.6)
+    assert actuator_controls(np.array([0.0, 0, 0, 0]), P, lim).controls[3] == 0.1
+    assert attitude_rate_target(np.array([-P.thrust_max_n, 0, 0, 0]), P, lim).thrust == 0.6
+
+
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
+def test_non_finite_inputs_never_become_setpoints(bad):
+    with pytest.raises(NonFiniteSetpoint, match="non-finite"):
+        actuator_controls(np.array([-5.0, bad, 0, 0]), P)
+    with pytest.raises(NonFiniteSetpoint):
+        attitude_rate_target(np.array([bad, 0, 0, 0]), P)
+
+
+def test_encoded_messages_carry_the_fields():
+    mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=191)
+    sp = hover_setpoint("thrust-torque", P)
+    msg = encode_setpoint(mav, sp, 1, 1, time_boot_ms=1234, time_usec=1234000)
+    back = mav.decode(bytearray(msg.pack(mav)))
+    assert back.get_type() == "SET_ACTUATOR_CONTROL_TARGET" and back.group_mlx == 0
+    assert back.controls[3] == pytest.approx(P.hover_throttle, abs=1e-6)
+    sp = hover_setpoint("rates", P)
+    back = mav.decode(bytearray(encode_setpoint(mav, sp, 1, 1, 5, 5000).pack(mav)))
+    assert back.get_type() == "SET_ATTITUDE_TARGET" and back.type_mask == ATTITUDE_IGNORE
+    assert back.thrust == pytest.approx(P.hover_throttle, abs=1e-6)
+    assert (back.target_system, back.target_component) == (1, 1)
+
+
+def test_telemetry_timeout_names_the_stale_source():
+    cfg = SafetyConfig(telemetry_timeout_s=0.3)
+    assert check_telemetry({"LOCAL_POSITION_NED": 0.01, "ATTITUDE": 0.29}, cfg) is None
+    trig = check_telemetry({"LOCAL_POSITION_NED": 0.01, "ATTITUDE": 0.45}, cfg)
+    assert trig.kind == "telemetry" and "ATTITUDE" in trig.cause and "0.450" in trig.cause
+    assert trig.action == "land"
+    never = check_telemetry({"LOCAL_POSITION_NED": math.inf}, cfg)
+    assert "never received" in never.cause
+
+
+def test_geofence_altitude_tilt_and_nan_checks():
+    cfg = SafetyConfig(geofence_half_extent_m=(1.0, 2.0), altitude_min_m=2.0, altitude_max_m=12.0,
+                       tilt_max_deg=30.0)
+    x = np.zeros(12)
+    x[0:3] = ORIGIN
+    assert check_state(x, ORIGIN, cfg, in_scenario=True) is None
+    out = x.copy()
+    out[0] += 1.2
+    trig = check_state(out, ORIGIN, cfg, True)
+    assert trig.kind == "geofence" and trig.action == "hold" and "north +1.20 m" in trig.cause
+    high = x.copy()
+    high[2] = -12.5
+    assert check_state(high, ORIGIN, cfg, True).kind == "altitude"
+    ground = x.copy()
+    ground[2] = 0.0
+    assert check_state(ground, ORIGIN, cfg, in_scenario=False) is None  # taking off
+    assert "below" in check_state(ground, ORIGIN, cfg, in_scenario=True).cause
+    tilted = x.copy()
+    tilted[4] = math.radians(31)
+    assert check_state(tilted, ORIGIN, cfg, True).kind == "tilt"
+    nan = x.copy()
+    nan[7] = math.nan
+    assert check_state(nan, ORIGIN, cfg, True).kind == "nonfinite"
+
+
+def test_adaptation_alarm_and_nonfinite_command():
+    cfg = SafetyConfig(theta_dev_max=10.0)
+    assert check_command(np.zeros(4), {"theta_dev_norm": 3.0, "alarm": 0.0}, cfg) is None
+    assert check_command(np.zeros(4), {"alarm": 1.0, "theta_dev_norm": 3.0}, cfg).action == "warn"
+    assert "above 10" in check_command(np.zeros(4), {"theta_dev_norm": 11.0}, cfg).cause
+    assert check_command(np.array([math.nan, 0, 0, 0]), {}, cfg).kind == "nonfinite"
+
+
+def test_supervisor_latches_the_first_stop_and_each_warning_once():
+    sup = Supervisor(SafetyConfig())
+    warn = check_command(np.zeros(4), {"alarm": 1.0}, sup.cfg)
+    assert sup.offer(warn, 1.0) is not None and sup.offer(warn, 1.1) is None
+    assert sup.state.startswith("WARN")
+    first = check_telemetry({"ATTITUDE": 1.0}, sup.cfg)
+    assert sup.offer(first, 2.0).t == 2.0
+    assert sup.offer(check_telemetry({"LOCAL_POSITION_NED": 2.0}, sup.cfg), 3.0) is None
+    assert sup.tripped.cause == first.cause and sup.state == "LAND: telemetry"
+    assert len(sup.history) == 2
+
+
+def test_bad_safety_config_is_rejected_with_the_key():
+    with pytest.raises(ValueError, match="tilt_max_deg"):
+        SafetyConfig(tilt_max_deg=95)
+    with pytest.raises(ValueError, match="altitude_min_m"):
+        SafetyConfig(altitude_min_m=5, altitude_max_m=4)
+
+
+def test_clock_deadlines_are_absolute_and_skip_missed_ticks():
+    async def run():
+        stats = TimingStats()
+        clock = FixedRateClock(0.01, stats)
+        ks = [await clock.tick() for _ in range(5)]
+        await asyncio.sleep(0.035)  # a stall of 3.5 periods
+        k = await clock.tick()
+        end = asyncio.get_running_loop().time()
+        return clock, ks, k, end, stats
+
+    clock, ks, k, end, stats = asyncio.run(run())
+    assert ks == [0, 1, 2, 3, 4]
+    assert k >= 7 and stats.overruns == k - 5  # ticks 5.. k-1 were skipped, none repeated
+    assert end >= clock.deadline(k)
+    assert end - clock.deadline(k) < 0.01  # back on the grid, not shifted by the stall
+    assert len(stats.jitter_s) == 6
+    summary = stats.summary_ms()
+    assert summary["loop_overruns"] == stats.overruns and summary["loop_jitter_p99_ms"] >= 0
