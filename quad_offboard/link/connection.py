@@ -1,0 +1,314 @@
+"""``MavlinkConnection``: a transport + pymavlink's MAVLink v2 codec + counters + the .tlog.
+
+Framing and CRC are pymavlink's (``MAVLink.parse_buffer`` with robust parsing, ``MAVLink.send``);
+this module only routes frames: to listeners and async iterators on receive, to the transport on
+send, and both ways to the .tlog.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import time
+from collections import defaultdict, deque
+from collections.abc import AsyncIterator, Callable, Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from pymavlink.dialects.v20 import common as mavlink
+
+from quad_offboard.link.tlog import TlogWriter
+from quad_offboard.link.transport import LinkUrl, Transport, make_transport, parse_url
+
+log = logging.getLogger(__name__)
+
+Message = mavlink.MAVLink_message
+Listener = Callable[[Message], None]
+RATE_WINDOW_S = 2.0
+
+
+@dataclass
+class SourceStats:
+    """Per (sysid, compid): messages received and lost (from sequence-number gaps)."""
+
+    received: int = 0
+    lost: int = 0
+    last_seq: int | None = None
+
+    @property
+    def loss_fraction(self) -> float:
+        total = self.received + self.lost
+        return self.lost / total if total else 0.0
+
+
+@dataclass
+class LinkStats:
+    """Link counters: totals, per-type counts and rates, per-source loss."""
+
+    rx_messages: int = 0
+    tx_messages: int = 0
+    rx_bytes: int = 0
+    tx_bytes: int = 0
+    parse_errors: int = 0
+    queue_dropped: int = 0
+    listener_errors: int = 0
+    rx_by_type: dict[str, int] = field(default_factory=lambda: defaultdict(int))
+    tx_by_type: dict[str, int] = field(default_factory=lambda: defaultdict(int))
+    sources: dict[tuple[int, int], SourceStats] = field(default_factory=dict)
+    _arrivals: dict[str, deque] = field(default_factory=lambda: defaultdict(deque), repr=False)
+    transport: Transport | None = field(default=None, repr=False)
+
+    @property
+    def tx_dropped(self) -> int:
+        return self.transport.tx_dropped if self.transport else 0
+
+    @property
+    def reconnects(self) -> int:
+        return self.transport.reconnects if self.transport else 0
+
+    @property
+    def loss_fraction(self) -> float:
+        lost = sum(s.lost for s in self.sources.values())
+        total = lost + sum(s.received for s in self.sources.values())
+        return lost / total if total else 0.0
+
+    def _record_rx(self, msg: Message, now: float) -> None:
+        mtype = msg.get_type()
+        self.rx_messages += 1
+        self.rx_by_type[mtype] += 1
+        arrivals = self._arrivals[mtype]
+        arrivals.append(now)
+        while arrivals and now - arrivals[0] > RATE_WINDOW_S:
+            arrivals.popleft()
+        key = (msg.get_srcSystem(), msg.get_srcComponent())
+        src = self.sources.get(key)
+        if src is None:
+            src = self.sources[key] = SourceStats()
+        seq = msg.get_seq()
+        if src.last_seq is not None:
+            src.lost += (seq - src.last_seq - 1) % 256
+        src.last_seq = seq
+        src.received += 1
+
+    def rates_hz(self, now: float | None = None) -> dict[str, float]:
+        """Receive rate per message type over the last 2 s."""
+        now = time.monotonic() if now is None else now
+        rates = {}
+        for mtype, arrivals in self._arrivals.items():
+            while arrivals and now - arrivals[0] > RATE_WINDOW_S:
+                arrivals.popleft()
+            if arrivals:
+                rates[mtype] = len(arrivals) / RATE_WINDOW_S
+        return rates
+
+
+class Subscription:
+    """An async iterator over received messages (optionally of some types), with its own queue.
+
+    Registered when created, so no message is missed between creation and iteration."""
+
+    def __init__(self, conn: MavlinkConnection, types: Iterable[str] | None, maxsize: int) -> None:
+        self._conn = conn
+        self.types = frozenset(types) if types is not None else None
+        self._queue: asyncio.Queue = asyncio.Queue(maxsize=maxsize)
+        self._closed = False
+        conn._subscriptions.add(self)
+
+    def _offer(self, msg: Message | None) -> None:
+        if msg is not None and self.types is not None and msg.get_type() not in self.types:
+            return
+        if self._queue.full():
+            self._queue.get_nowait()
+            self._conn.stats.queue_dropped += 1
+        self._queue.put_nowait(msg)
+
+    def __aiter__(self) -> Subscription:
+        return self
+
+    async def __anext__(self) -> Message:
+        if self._closed:
+            raise StopAsyncIteration
+        msg = await self._queue.get()
+        if msg is None:
+            self.close()
+            raise StopAsyncIteration
+        return msg
+
+    def close(self) -> None:
+        self._closed = True
+        self._conn._subscriptions.discard(self)
+
+    def __enter__(self) -> Subscription:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+class _FrameWriter:
+    """The ``file`` of pymavlink's encoder: hands each packed frame to the transport and the tlog."""
+
+    def __init__(self, conn: MavlinkConnection) -> None:
+        self.conn = conn
+        self.last_ok = False
+
+    def write(self, frame: bytes) -> None:
+        conn = self.conn
+        self.last_ok = conn.transport.write(frame) if conn.transport is not None else False
+        if self.last_ok:
+            conn.stats.tx_bytes += len(frame)
+            if conn.tlog is not None:
+                conn.tlog.write(frame)
+
+
+class MavlinkConnection:
+    """An open MAVLink link. Create with ``async with MavlinkConnection.open(url) as conn``."""
+
+    def __init__(self, url: str | LinkUrl, source_system: int = 1, source_component: int = 191,
+                 tlog_path: str | Path | None = None, connect_timeout: float = 5.0) -> None:
+        self.url = url if isinstance(url, LinkUrl) else parse_url(url)
+        self.stats = LinkStats()
+        self._writer = _FrameWriter(self)
+        self.mav = mavlink.MAVLink(self._writer, srcSystem=source_system, srcComponent=source_component)
+        self.mav.robust_parsing = True
+        self.mav.send_callback = self._sent
+        self.mav.send_callback_args = ()
+        self.mav.send_callback_kwargs = {}
+        self.tlog_path = Path(tlog_path) if tlog_path is not None else None
+        self.tlog: TlogWriter | None = None
+        self.connect_timeout = connect_timeout
+        self.transport: Transport | None = None
+        self._listeners: list[Listener] = []
+        self._subscriptions: set[Subscription] = set()
+        self._flush_task: asyncio.Task | None = None
+        self.closed = False
+
+    @classmethod
+    @contextlib.asynccontextmanager
+    async def open(cls, url: str | LinkUrl, source_system: int = 1, source_component: int = 191,
+                   tlog_path: str | Path | None = None,
+                   connect_timeout: float = 5.0) -> AsyncIterator[MavlinkConnection]:
+        """Open the link (raises ``LinkUrlError`` / ``LinkError`` with an actionable message)."""
+        conn = cls(url, source_system, source_component, tlog_path, connect_timeout)
+        await conn.start()
+        try:
+            yield conn
+        finally:
+            await conn.close()
+
+    @property
+    def source_system(self) -> int:
+        return self.mav.srcSystem
+
+    @property
+    def source_component(self) -> int:
+        return self.mav.srcComponent
+
+    @property
+    def local_address(self) -> tuple | None:
+        return self.transport.local_address if self.transport else None
+
+    async def start(self) -> None:
+        self.transport = make_transport(self.url, self._on_data, self.connect_timeout)
+        self.stats.transport = self.transport
+        await self.transport.open()
+        if self.tlog_path is not None:
+            self.tlog = TlogWriter(self.tlog_path)
+            self._flush_task = asyncio.get_running_loop().create_task(self._flush_loop())
+        log.info("link open: %s (sysid %d, compid %d)", self.url, self.source_system, self.source_component)
+
+    async def _flush_loop(self) -> None:
+        while True:
+            await asyncio.sleep(0.1)
+            if self.tlog is not None:
+                self.tlog.flush()
+
+    async def close(self) -> None:
+        if self.closed:
+            return
+        self.closed = True
+        if self._flush_task is not None:
+            self._flush_task.cancel()
+        if self.transport is not None:
+            await self.transport.close()
+        if self.tlog is not None:
+            self.tlog.close()
+        for sub in list(self._subscriptions):
+            sub._offer(None)
+
+    # ------------------------------------------------------------------ send
+    def send(self, msg: Message) -> bool:
+        """Encode ``msg`` with our sysid/compid/sequence and send it; never blocks.
+
+        Returns True if the transport took the frame (False: no peer yet, TCP down, closed)."""
+        if self.closed:
+            return False
+        self._writer.last_ok = False
+        self.mav.send(msg)
+        return self._writer.last_ok
+
+    def _sent(self, msg: Message) -> None:
+        if self._writer.last_ok:
+            self.stats.tx_messages += 1
+            self.stats.tx_by_type[msg.get_type()] += 1
+
+    # --------------------------------------------------------------- receive
+    def _on_data(self, data: bytes) -> None:
+        now = time.monotonic()
+        stamp = time.time()
+        self.stats.rx_bytes += len(data)
+        try:
+            msgs = self.mav.parse_buffer(data) or []
+        except Exception as exc:  # pymavlink raises MAVError on some malformed input
+            self.stats.parse_errors += 1
+            log.debug("parse error on %s: %s", self.url, exc)
+            return
+        for msg in msgs:
+            if msg.get_type() == "BAD_DATA":
+                self.stats.parse_errors += 1
+                continue
+            self.stats._record_rx(msg, now)
+            if self.tlog is not None:
+                self.tlog.write(msg.get_msgbuf(), stamp)
+            for listener in list(self._listeners):
+                try:
+                    listener(msg)
+                except Exception:
+                    self.stats.listener_errors += 1
+                    log.exception("listener %r failed on %s", listener, msg.get_type())
+            for sub in list(self._subscriptions):
+                sub._offer(msg)
+
+    def add_listener(self, callback: Listener) -> Callable[[], None]:
+        """Call ``callback(msg)`` for every received message; returns a function that removes it."""
+        self._listeners.append(callback)
+
+        def remove() -> None:
+            with contextlib.suppress(ValueError):
+                self._listeners.remove(callback)
+
+        return remove
+
+    def messages(self, types: Iterable[str] | None = None, maxsize: int = 1000) -> Subscription:
+        """An async iterator over received messages, all or of the given type names."""
+        return Subscription(self, types, maxsize)
+
+    async def recv_match(self, type: str | Iterable[str] | None = None,
+                         condition: Callable[[Message], bool] | None = None,
+                         timeout: float | None = 1.0) -> Message:
+        """The next received message of ``type`` satisfying ``condition``; ``TimeoutError`` if none."""
+        types = None if type is None else ({type} if isinstance(type, str) else set(type))
+        future: asyncio.Future = asyncio.get_running_loop().create_future()
+
+        def check(msg: Message) -> None:
+            if future.done() or (types is not None and msg.get_type() not in types):
+                return
+            if condition is None or condition(msg):
+                future.set_result(msg)
+
+        remove = self.add_listener(check)
+        try:
+            return await asyncio.wait_for(future, timeout)
+        finally:
+            remove()

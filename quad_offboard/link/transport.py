@@ -1,0 +1,396 @@
+"""Byte transports for the MAVLink link: UDP in/out, TCP client and serial, all on asyncio.
+
+Nothing here knows MAVLink: a transport delivers received bytes to ``on_data`` and writes bytes
+without blocking. Framing, CRC and parsing are pymavlink's (see ``connection.py``).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import difflib
+import errno
+import logging
+import os
+import socket
+import termios
+import tty
+from collections.abc import Callable
+from dataclasses import dataclass
+
+log = logging.getLogger(__name__)
+
+SCHEMES = ("udpin", "udpout", "tcp", "serial")
+#: termios baud constants available on this platform.
+BAUD_RATES = {int(name[1:]): getattr(termios, name) for name in dir(termios)
+              if name.startswith("B") and name[1:].isdigit() and int(name[1:]) > 0}
+
+
+class LinkUrlError(ValueError):
+    """A connection URL that cannot be used; the message says how to fix it."""
+
+
+class LinkError(ConnectionError):
+    """The link could not be opened or was lost for good."""
+
+
+@dataclass(frozen=True)
+class LinkUrl:
+    """A parsed connection URL."""
+
+    scheme: str
+    host: str = ""
+    port: int = 0
+    device: str = ""
+    baud: int = 0
+    text: str = ""
+
+    def __str__(self) -> str:
+        return self.text
+
+
+def _parse_port(url: str, port_text: str, example: str, allow_zero: bool = False) -> int:
+    if not port_text:
+        raise LinkUrlError(f"{url} — give a port, e.g. {example}")
+    try:
+        port = int(port_text)
+    except ValueError:
+        raise LinkUrlError(f"{url} — port {port_text!r} is not a number, e.g. {example}") from None
+    if not (0 if allow_zero else 1) <= port <= 65535:
+        low = "0 (any free port)" if allow_zero else "1"
+        raise LinkUrlError(f"{url} — port {port} is out of range {low}..65535, e.g. {example}")
+    return port
+
+
+def parse_url(url: str) -> LinkUrl:
+    """Parse ``udpin://HOST:PORT``, ``udpout://HOST:PORT``, ``tcp://HOST:PORT`` or
+    ``serial:///dev/X:BAUD`` into a :class:`LinkUrl`; raise :class:`LinkUrlError` with an example."""
+    if not isinstance(url, str) or "://" not in url:
+        raise LinkUrlError(
+            f"{url!r} — not a connection URL; use udpin://0.0.0.0:14540, udpout://127.0.0.1:14580, "
+            "tcp://127.0.0.1:5760 or serial:///dev/ttyACM0:921600")
+    scheme, rest = url.split("://", 1)
+    scheme = scheme.lower()
+    if scheme not in SCHEMES:
+        close = difflib.get_close_matches(scheme, SCHEMES, n=1)
+        hint = f" — did you mean {close[0]}://{rest}?" if close else ""
+        raise LinkUrlError(f"{url} — unknown scheme {scheme!r}{hint} (supported: "
+                           + ", ".join(f"{s}://" for s in SCHEMES) + ")")
+    if scheme == "serial":
+        example = "serial:///dev/ttyACM0:921600"
+        device, sep, baud_text = rest.rpartition(":")
+        if not sep or not device:
+            raise LinkUrlError(f"{url} — give a device and a baud rate, e.g. {example}")
+        if not device.startswith("/"):
+            raise LinkUrlError(f"{url} — the device must be an absolute path, e.g. {example}")
+        try:
+            baud = int(baud_text)
+        except ValueError:
+            raise LinkUrlError(f"{url} — baud {baud_text!r} is not a number, e.g. {example}") from None
+        if baud not in BAUD_RATES:
+            raise LinkUrlError(f"{url} — unsupported baud rate {baud}; use one of "
+                               + ", ".join(str(b) for b in sorted(BAUD_RATES) if b >= 9600))
+        return LinkUrl(scheme, device=device, baud=baud, text=url)
+    default_host = "0.0.0.0" if scheme == "udpin" else "127.0.0.1"
+    example = f"{scheme}://{default_host}:{14540 if scheme == 'udpin' else 14580}"
+    if scheme == "tcp":
+        example = "tcp://127.0.0.1:5760"
+    if rest.startswith("["):  # [ipv6]:port
+        host, sep, port_text = rest[1:].partition("]")
+        port_text = port_text[1:] if port_text.startswith(":") else ""
+    else:
+        host, sep, port_text = rest.rpartition(":")
+        if not sep:
+            raise LinkUrlError(f"{url} — give host and port, e.g. {example}")
+    if not host:
+        raise LinkUrlError(f"{url} — give a host, e.g. {example}")
+    if "/" in host or "/" in port_text:
+        raise LinkUrlError(f"{url} — expected {scheme}://HOST:PORT with no path, e.g. {example}")
+    port = _parse_port(url, port_text, example, allow_zero=scheme == "udpin")
+    return LinkUrl(scheme, host=host, port=port, text=url)
+
+
+DataCallback = Callable[[bytes], None]
+
+
+class Transport:
+    """Base class: ``write`` never blocks; received bytes go to ``on_data``."""
+
+    url: LinkUrl
+
+    def __init__(self, url: LinkUrl, on_data: DataCallback) -> None:
+        self.url = url
+        self.on_data = on_data
+        self.tx_dropped = 0
+        self.reconnects = 0
+        self.errors = 0
+        self.closed = False
+
+    async def open(self) -> None:  # pragma: no cover - overridden
+        raise NotImplementedError
+
+    def write(self, data: bytes) -> bool:  # pragma: no cover - overridden
+        raise NotImplementedError
+
+    async def close(self) -> None:  # pragma: no cover - overridden
+        raise NotImplementedError
+
+    @property
+    def local_address(self) -> tuple | None:
+        return None
+
+
+class _DatagramProtocol(asyncio.DatagramProtocol):
+    def __init__(self, owner: UdpTransport) -> None:
+        self.owner = owner
+
+    def datagram_received(self, data: bytes, addr: tuple) -> None:
+        self.owner._received(data, addr)
+
+    def error_received(self, exc: Exception) -> None:
+        # e.g. ICMP port unreachable while the peer is not up yet: counted, never fatal
+        self.owner.errors += 1
+        log.debug("udp error on %s: %s", self.owner.url, exc)
+
+
+class UdpTransport(Transport):
+    """``udpin`` binds and replies to the last peer; ``udpout`` sends to a fixed address."""
+
+    def __init__(self, url: LinkUrl, on_data: DataCallback) -> None:
+        super().__init__(url, on_data)
+        self._transport: asyncio.DatagramTransport | None = None
+        self.peer: tuple | None = None
+
+    async def open(self) -> None:
+        loop = asyncio.get_running_loop()
+        try:
+            if self.url.scheme == "udpin":
+                self._transport, _ = await loop.create_datagram_endpoint(
+                    lambda: _DatagramProtocol(self), local_addr=(self.url.host, self.url.port))
+            else:
+                infos = await loop.getaddrinfo(self.url.host, self.url.port, type=socket.SOCK_DGRAM)
+                family, _, _, _, addr = infos[0]
+                self.peer = addr
+                bind = ("::", 0) if family == socket.AF_INET6 else ("0.0.0.0", 0)
+                self._transport, _ = await loop.create_datagram_endpoint(
+                    lambda: _DatagramProtocol(self), local_addr=bind, family=family)
+        except OSError as exc:
+            what = "bind" if self.url.scheme == "udpin" else "resolve/open"
+            hint = " (is another program using that port?)" if exc.errno == errno.EADDRINUSE else ""
+            raise LinkError(f"{self.url} — cannot {what} {self.url.host}:{self.url.port}: "
+                            f"{exc.strerror or exc}{hint}") from exc
+
+    def _received(self, data: bytes, addr: tuple) -> None:
+        if self.url.scheme == "udpin":
+            self.peer = addr
+        self.on_data(data)
+
+    def write(self, data: bytes) -> bool:
+        if self._transport is None or self.peer is None or self._transport.is_closing():
+            self.tx_dropped += 1
+            return False
+        self._transport.sendto(data, self.peer)
+        return True
+
+    async def close(self) -> None:
+        self.closed = True
+        if self._transport is not None:
+            self._transport.close()
+
+    @property
+    def local_address(self) -> tuple | None:
+        return self._transport.get_extra_info("sockname") if self._transport else None
+
+
+class _StreamProtocol(asyncio.Protocol):
+    def __init__(self, owner: TcpTransport) -> None:
+        self.owner = owner
+
+    def data_received(self, data: bytes) -> None:
+        self.owner.on_data(data)
+
+    def connection_lost(self, exc: Exception | None) -> None:
+        self.owner._lost(exc)
+
+
+class TcpTransport(Transport):
+    """TCP client. ``open`` retries every ``retry_s`` for ``connect_timeout`` seconds, then raises
+    :class:`LinkError`. A connection lost later is re-dialled every ``reconnect_s`` in the background
+    until :meth:`close`; writes while it is down are dropped and counted."""
+
+    def __init__(self, url: LinkUrl, on_data: DataCallback, connect_timeout: float = 5.0,
+                 retry_s: float = 0.5, reconnect_s: float = 1.0) -> None:
+        super().__init__(url, on_data)
+        self.connect_timeout = connect_timeout
+        self.retry_s = retry_s
+        self.reconnect_s = reconnect_s
+        self._transport: asyncio.Transport | None = None
+        self._reconnect_task: asyncio.Task | None = None
+
+    async def _dial(self) -> None:
+        loop = asyncio.get_running_loop()
+        self._transport, _ = await loop.create_connection(
+            lambda: _StreamProtocol(self), self.url.host, self.url.port)
+        sock = self._transport.get_extra_info("socket")
+        if sock is not None:
+            sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+
+    async def open(self) -> None:
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + self.connect_timeout
+        while True:
+            try:
+                await self._dial()
+                return
+            except OSError as exc:
+                if loop.time() + self.retry_s > deadline:
+                    raise LinkError(
+                        f"{self.url} — cannot connect to {self.url.host}:{self.url.port} within "
+                        f"{self.connect_timeout:g} s: {exc.strerror or exc} (is the autopilot or SITL "
+                        "running and listening on TCP there?)") from exc
+                await asyncio.sleep(self.retry_s)
+
+    def _lost(self, exc: Exception | None) -> None:
+        self._transport = None
+        if self.closed:
+            return
+        log.warning("%s — connection lost (%s); reconnecting every %g s", self.url, exc or "closed by peer",
+                    self.reconnect_s)
+        if self._reconnect_task is None or self._reconnect_task.done():
+            self._reconnect_task = asyncio.get_running_loop().create_task(self._reconnect())
+
+    async def _reconnect(self) -> None:
+        while not self.closed and self._transport is None:
+            await asyncio.sleep(self.reconnect_s)
+            if self.closed:
+                return
+            try:
+                await self._dial()
+                self.reconnects += 1
+                log.info("%s — reconnected", self.url)
+            except OSError:
+                continue
+
+    @property
+    def connected(self) -> bool:
+        return self._transport is not None and not self._transport.is_closing()
+
+    def write(self, data: bytes) -> bool:
+        if not self.connected:
+            self.tx_dropped += 1
+            return False
+        assert self._transport is not None
+        self._transport.write(data)
+        return True
+
+    async def close(self) -> None:
+        self.closed = True
+        if self._reconnect_task is not None:
+            self._reconnect_task.cancel()
+        if self._transport is not None:
+            self._transport.close()
+
+    @property
+    def local_address(self) -> tuple | None:
+        return self._transport.get_extra_info("sockname") if self._transport else None
+
+
+class SerialTransport(Transport):
+    """A serial device in raw mode at the URL's baud rate; reads via ``loop.add_reader`` on the fd,
+    writes non-blocking with the remainder queued to ``loop.add_writer``."""
+
+    MAX_PENDING = 1 << 16
+
+    def __init__(self, url: LinkUrl, on_data: DataCallback) -> None:
+        super().__init__(url, on_data)
+        self.fd: int | None = None
+        self._pending = bytearray()
+        self._loop: asyncio.AbstractEventLoop | None = None
+
+    async def open(self) -> None:
+        self._loop = asyncio.get_running_loop()
+        try:
+            fd = os.open(self.url.device, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
+        except OSError as exc:
+            raise LinkError(f"{self.url} — cannot open {self.url.device}: {exc.strerror} "
+                            "(is the device plugged in and are you in the dialout group?)") from exc
+        try:
+            tty.setraw(fd)
+            attrs = termios.tcgetattr(fd)
+            speed = BAUD_RATES[self.url.baud]
+            attrs[4] = attrs[5] = speed
+            attrs[2] = (attrs[2] | termios.CLOCAL | termios.CREAD) & ~termios.CRTSCTS
+            termios.tcsetattr(fd, termios.TCSANOW, attrs)
+        except termios.error as exc:
+            os.close(fd)
+            raise LinkError(f"{self.url} — {self.url.device} is not a serial port: {exc}") from exc
+        self.fd = fd
+        self._loop.add_reader(fd, self._readable)
+
+    def _readable(self) -> None:
+        assert self.fd is not None
+        try:
+            data = os.read(self.fd, 4096)
+        except BlockingIOError:
+            return
+        except OSError as exc:
+            self.errors += 1
+            if exc.errno == errno.EIO:  # other end of a pty closed, or the device vanished
+                log.warning("%s — read error %s; device gone?", self.url, exc.strerror)
+                self._loop.remove_reader(self.fd)
+            return
+        if data:
+            self.on_data(data)
+
+    def _flush_pending(self) -> None:
+        assert self.fd is not None and self._loop is not None
+        try:
+            n = os.write(self.fd, self._pending)
+            del self._pending[:n]
+        except BlockingIOError:
+            pass
+        except OSError:
+            self.errors += 1
+            self._pending.clear()
+        if not self._pending:
+            self._loop.remove_writer(self.fd)
+
+    def write(self, data: bytes) -> bool:
+        if self.fd is None:
+            self.tx_dropped += 1
+            return False
+        if self._pending:
+            if len(self._pending) + len(data) > self.MAX_PENDING:
+                self.tx_dropped += 1
+                return False
+            self._pending += data
+            return True
+        try:
+            n = os.write(self.fd, data)
+        except BlockingIOError:
+            n = 0
+        except OSError:
+            self.errors += 1
+            self.tx_dropped += 1
+            return False
+        if n < len(data):
+            self._pending += data[n:]
+            assert self._loop is not None
+            self._loop.add_writer(self.fd, self._flush_pending)
+        return True
+
+    async def close(self) -> None:
+        self.closed = True
+        if self.fd is not None and self._loop is not None:
+            self._loop.remove_reader(self.fd)
+            self._loop.remove_writer(self.fd)
+            os.close(self.fd)
+            self.fd = None
+
+
+def make_transport(url: LinkUrl, on_data: DataCallback, connect_timeout: float = 5.0) -> Transport:
+    """The transport for a parsed URL."""
+    if url.scheme in ("udpin", "udpout"):
+        return UdpTransport(url, on_data)
+    if url.scheme == "tcp":
+        return TcpTransport(url, on_data, connect_timeout=connect_timeout)
+    return SerialTransport(url, on_data)
