@@ -1,0 +1,434 @@
+"""The SITL's internal flight controllers, PX4-like: position -> velocity -> attitude -> rate -> mixer.
+
+The cascade follows PX4's multicopter stack (``mc_pos_control``, ``mc_att_control``,
+``mc_rate_control``, the control-allocation mixer):
+
+* position P (MPC_XY_P, MPC_Z_P) -> velocity setpoint, limited (MPC_XY_VEL_MAX, MPC_Z_VEL_MAX_UP/DN);
+* velocity PID (MPC_*_VEL_*_ACC) -> acceleration -> thrust vector scaled by the hover thrust, tilt
+  limited (MPC_TILTMAX_AIR), thrust limited (MPC_THR_MIN/MAX) with vertical priority and anti-windup;
+* thrust vector + yaw -> attitude setpoint (quaternion) and collective thrust (0..1);
+* attitude P on the quaternion error with roll/pitch priority and yaw weight (MC_*_P, MC_YAW_WEIGHT),
+  rate limited -> body-rate setpoint (plus any feed-forward rates);
+* rate PID (MC_*RATE_*), expressed as angular acceleration and scaled by the *estimated* inertia, so
+  the gains do not depend on the vehicle -> torques M_x, M_y, M_z;
+* mixer with desaturation: the wrench is turned into squared rotor speeds (eq. 4); when a rotor would
+  leave its limits, collective thrust is shifted (or roll/pitch scaled) first and yaw is reduced last,
+  as PX4 prioritises roll/pitch over yaw; the achievable wrench is returned.
+
+Normalised thrust 0..1 is ``|F_z| / thrust_max_n`` of the estimated vehicle (docs/interfaces.md).
+The controller sees only what an autopilot knows: the estimated :class:`VehicleParams` and the
+measurement.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from quad_offboard.config import ConfigError, build_dataclass
+from quad_offboard.vehicle import VehicleParams, euler_rates_to_body_rates, motor_mixer_matrix
+from sitl.setpoints import (
+    ActuatorSetpoint,
+    AttitudeSetpoint,
+    IdleSetpoint,
+    LandSetpoint,
+    PositionSetpoint,
+    RatesSetpoint,
+    Setpoint,
+    SetpointError,
+)
+from sitl.vehicle import Measurement
+
+
+@dataclass(frozen=True)
+class FlightControlGains:
+    """Gains and limits of the internal controllers (PX4 parameter names in brackets; PX4 defaults
+    where PX4 has one). Velocity gains are in (m/s^2)/(m/s); rate gains in (rad/s^2)/(rad/s)."""
+
+    pos_p_xy: float = 0.95          # MPC_XY_P
+    pos_p_z: float = 1.0            # MPC_Z_P
+    vel_p_xy: float = 1.8           # MPC_XY_VEL_P_ACC
+    vel_i_xy: float = 0.4           # MPC_XY_VEL_I_ACC
+    vel_d_xy: float = 0.2           # MPC_XY_VEL_D_ACC
+    vel_p_z: float = 4.0            # MPC_Z_VEL_P_ACC
+    vel_i_z: float = 2.0            # MPC_Z_VEL_I_ACC
+    vel_d_z: float = 0.0            # MPC_Z_VEL_D_ACC
+    vel_max_xy: float = 5.0         # MPC_XY_VEL_MAX (cruise)
+    vel_max_up: float = 3.0         # MPC_Z_VEL_MAX_UP
+    vel_max_down: float = 1.5       # MPC_Z_VEL_MAX_DN
+    tilt_max_deg: float = 45.0      # MPC_TILTMAX_AIR
+    thrust_min: float = 0.12        # MPC_THR_MIN
+    thrust_max: float = 1.0         # MPC_THR_MAX
+    att_p_roll: float = 6.5         # MC_ROLL_P
+    att_p_pitch: float = 6.5        # MC_PITCH_P
+    att_p_yaw: float = 2.8          # MC_YAW_P
+    yaw_weight: float = 0.4         # MC_YAW_WEIGHT
+    rate_max_rp_deg_s: float = 220.0   # MC_ROLLRATE_MAX / MC_PITCHRATE_MAX
+    rate_max_yaw_deg_s: float = 200.0  # MC_YAWRATE_MAX
+    rate_p_rp: float = 20.0
+    rate_i_rp: float = 10.0
+    rate_d_rp: float = 0.3
+    rate_p_yaw: float = 10.0
+    rate_i_yaw: float = 5.0
+    rate_d_yaw: float = 0.0
+    #: limit of the rate integrators as a fraction of the torque maxima (MC_*R_INT_LIM)
+    rate_int_lim: float = 0.3
+    #: cut-off of the low-pass filter on the derivative terms, Hz
+    d_cutoff_hz: float = 30.0
+
+    def __post_init__(self) -> None:
+        for name, v in self.__dict__.items():
+            if not math.isfinite(v) or v < 0:
+                raise ConfigError(f"flight_control.{name}: must be a finite non-negative number, got {v!r}")
+        if not 0 < self.tilt_max_deg < 90:
+            raise ConfigError(f"flight_control.tilt_max_deg: must be in (0, 90), got {self.tilt_max_deg}")
+        if not 0 <= self.thrust_min < self.thrust_max <= 1:
+            raise ConfigError("flight_control: need 0 <= thrust_min < thrust_max <= 1, got "
+                              f"{self.thrust_min}, {self.thrust_max}")
+        if not 0 <= self.yaw_weight <= 1:
+            raise ConfigError(f"flight_control.yaw_weight: must be in [0, 1], got {self.yaw_weight}")
+
+
+def gains_from_dict(data: dict | None, where: str = "flight_control") -> FlightControlGains:
+    """Build :class:`FlightControlGains` from a YAML mapping (unknown keys are errors with hints)."""
+    return build_dataclass(FlightControlGains, data or {}, where=where)
+
+
+@dataclass(frozen=True)
+class AttitudeTarget:
+    """What ATTITUDE_TARGET reports: the attitude (w, x, y, z), body rates (rad/s) and thrust (0..1)
+    the attitude/rate controllers are flying."""
+
+    q: tuple[float, float, float, float]
+    body_rates: tuple[float, float, float]
+    thrust: float
+
+
+@dataclass
+class _FlightState:
+    position: np.ndarray
+    velocity: np.ndarray
+    euler: np.ndarray
+    rot: Rotation
+    body_rates: np.ndarray
+    landed: bool
+
+
+def _as_state(meas: Measurement | np.ndarray) -> _FlightState:
+    if isinstance(meas, Measurement):
+        return _FlightState(np.asarray(meas.position, float), np.asarray(meas.velocity, float),
+                            np.asarray(meas.euler, float), Rotation.from_quat(meas.q, scalar_first=True),
+                            np.asarray(meas.body_rates, float), bool(meas.landed))
+    x = np.asarray(meas, dtype=float)
+    if x.shape != (12,):
+        raise ValueError(f"expected a Measurement or a 12-state x (eq. 6), got shape {x.shape}")
+    rot = Rotation.from_euler("ZYX", [x[5], x[4], x[3]])
+    return _FlightState(x[0:3], x[6:9], x[3:6], rot, euler_rates_to_body_rates(x[3], x[4], x[9:12]),
+                        bool(x[2] >= 0.0))
+
+
+def attitude_from_thrust_vector(body_z: np.ndarray, yaw: float) -> Rotation:
+    """Attitude whose body z axis (NED) is *body_z* and whose heading is *yaw* (PX4 bodyzToAttitude)."""
+    body_z = body_z / np.linalg.norm(body_z)
+    y_c = np.array([-math.sin(yaw), math.cos(yaw), 0.0])
+    body_x = np.cross(y_c, body_z)
+    if body_z[2] < 0.0:
+        body_x = -body_x
+    n = np.linalg.norm(body_x)
+    if n < 1e-8:  # thrust vector horizontal: pick any x perpendicular to z
+        body_x = np.array([0.0, 0.0, 1.0])
+        n = 1.0
+    body_x = body_x / n
+    body_y = np.cross(body_z, body_x)
+    return Rotation.from_matrix(np.column_stack([body_x, body_y, body_z]))
+
+
+class FlightController:
+    """PX4-like cascade flown at ``rate_hz`` for every kind of setpoint of :mod:`sitl.setpoints`."""
+
+    def __init__(self, params: VehicleParams, gains: FlightControlGains | None = None,
+                 rate_hz: float = 1000.0) -> None:
+        if not 10.0 <= rate_hz <= 100000.0:
+            raise ValueError(f"rate_hz must be in [10, 100000], got {rate_hz}")
+        self.params = params
+        self.gains = gains or FlightControlGains()
+        self.rate_hz = float(rate_hz)
+        self._mixer = motor_mixer_matrix(params)
+        self._w2_lo = params.rotor_speed_min**2
+        self._w2_hi = params.rotor_speed_max**2
+        self._J = np.array([params.jx, params.jy, params.jz])
+        self._torque_max = np.array([params.roll_torque_max_nm, params.pitch_torque_max_nm,
+                                     params.yaw_torque_max_nm])
+        self._hover_thrust = params.hover_throttle
+        self.reset()
+
+    # --- state ------------------------------------------------------------------------------------------
+
+    def reset(self) -> None:
+        """Forget integrators, filters and captured holds (on arming, mode change from outside)."""
+        self._vel_int = np.zeros(3)
+        self._rate_int = np.zeros(3)
+        self._prev_rates: np.ndarray | None = None
+        self._rate_d = np.zeros(3)
+        self._prev_vel: np.ndarray | None = None
+        self._vel_d = np.zeros(3)
+        self._yaw_sp: float | None = None
+        self._land_xy: np.ndarray | None = None
+        self._kind: type | None = None
+        self.landed = True
+        self.last_attitude_target = AttitudeTarget((1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0)
+        self.last_rate_setpoint = np.zeros(3)
+        self.last_thrust_vector = np.zeros(3)
+
+    @property
+    def hover_thrust(self) -> float:
+        """Normalised thrust at hover (MPC_THR_HOVER); defaults to the estimated vehicle's."""
+        return self._hover_thrust
+
+    @hover_thrust.setter
+    def hover_thrust(self, value: float) -> None:
+        if not 0.05 <= value <= 0.95:
+            raise ValueError(f"hover thrust must be in [0.05, 0.95], got {value}")
+        self._hover_thrust = float(value)
+
+    # --- top level ---------------------------------------------------------------------------------------
+
+    def update(self, dt: float, meas: Measurement | np.ndarray, setpoint: Setpoint) -> np.ndarray:
+        """One control period: returns the wrench u = [F_z, M_x, M_y, M_z] to command (mixed, so that
+        it is achievable within the rotor-speed limits of eq. 4)."""
+        if not dt > 0:
+            raise ValueError(f"dt must be positive, got {dt}")
+        s = _as_state(meas)
+        self.landed = s.landed
+        if type(setpoint) is not self._kind:
+            self._on_new_kind(type(setpoint), s)
+        if isinstance(setpoint, IdleSetpoint):
+            self._vel_int[:] = 0.0
+            self._rate_int[:] = 0.0
+            self._set_target(s.rot, np.zeros(3), 0.0)
+            return np.zeros(4)
+        if isinstance(setpoint, ActuatorSetpoint):
+            u = setpoint.wrench(self.params)
+            self._set_target(s.rot, np.zeros(3), setpoint.controls[3])
+            return self.mix(u)
+        ff = np.zeros(3)
+        if isinstance(setpoint, (PositionSetpoint, LandSetpoint)):
+            if isinstance(setpoint, LandSetpoint) and s.landed:
+                # touched down: motors to idle (the autopilot disarms on landing)
+                self._vel_int[:] = 0.0
+                self._rate_int[:] = 0.0
+                self._set_target(s.rot, np.zeros(3), 0.0)
+                return np.zeros(4)
+            q_sp, thrust = self._position_control(dt, s, setpoint)
+            rates_sp = self._attitude_control(s, q_sp)
+        elif isinstance(setpoint, AttitudeSetpoint):
+            q_sp = Rotation.from_quat(setpoint.q, scalar_first=True)
+            thrust = setpoint.thrust
+            if setpoint.body_rates is not None:
+                ff = np.asarray(setpoint.body_rates)
+            rates_sp = self._attitude_control(s, q_sp, ff)
+        elif isinstance(setpoint, RatesSetpoint):
+            q_sp, thrust = None, setpoint.thrust
+            rates_sp = np.asarray(setpoint.body_rates, dtype=float)
+        else:
+            raise SetpointError(f"unknown setpoint type {type(setpoint).__name__}")
+        torque = self._rate_control(dt, s, rates_sp, thrust)
+        self._set_target(q_sp if q_sp is not None else s.rot, rates_sp, thrust)
+        u = np.array([-thrust * self.params.thrust_max_n, *torque])
+        return self.mix(u)
+
+    def _on_new_kind(self, kind: type, s: _FlightState) -> None:
+        if kind in (PositionSetpoint, LandSetpoint) and self._kind not in (PositionSetpoint, LandSetpoint):
+            self._vel_int[:] = 0.0
+            self._prev_vel = None
+        self._yaw_sp = None
+        self._land_xy = None
+        self._kind = kind
+
+    def _set_target(self, rot: Rotation, rates: np.ndarray, thrust: float) -> None:
+        q = rot.as_quat(canonical=True, scalar_first=True)
+        self.last_attitude_target = AttitudeTarget(tuple(float(v) for v in q),
+                                                   tuple(float(v) for v in rates), float(thrust))
+        self.last_rate_setpoint = np.asarray(rates, dtype=float)
+
+    # --- position and velocity (mc_pos_control) ----------------------------------------------------------
+
+    def _position_control(self, dt: float, s: _FlightState, sp: PositionSetpoint | LandSetpoint
+                          ) -> tuple[Rotation, float]:
+        g = self.gains
+        yaw_now = float(s.euler[2])
+        if isinstance(sp, LandSetpoint):
+            if self._land_xy is None:
+                self._land_xy = np.asarray(sp.hold_xy if sp.hold_xy is not None else s.position[:2], float)
+            vel_sp = np.zeros(3)
+            vel_sp[:2] = g.pos_p_xy * (self._land_xy - s.position[:2])
+            vel_sp[2] = sp.descent_rate
+            if self._yaw_sp is None:
+                self._yaw_sp = yaw_now
+        else:
+            vel_sp = np.zeros(3) if sp.velocity is None else np.asarray(sp.velocity, float)
+            if sp.position is not None:
+                err = np.asarray(sp.position, float) - s.position
+                vel_sp = vel_sp + np.array([g.pos_p_xy * err[0], g.pos_p_xy * err[1], g.pos_p_z * err[2]])
+            if sp.yaw is not None:
+                self._yaw_sp = sp.yaw
+            elif sp.yaw_rate is not None:
+                self._yaw_sp = (yaw_now if self._yaw_sp is None else self._yaw_sp) + sp.yaw_rate * dt
+            elif self._yaw_sp is None:
+                self._yaw_sp = yaw_now
+        # velocity limits
+        n_xy = float(np.hypot(vel_sp[0], vel_sp[1]))
+        if n_xy > g.vel_max_xy:
+            vel_sp[:2] *= g.vel_max_xy / n_xy
+        vel_sp[2] = min(max(vel_sp[2], -g.vel_max_up), g.vel_max_down)
+        return self._velocity_control(dt, s, vel_sp, self._yaw_sp)
+
+    def _velocity_control(self, dt: float, s: _FlightState, vel_sp: np.ndarray, yaw_sp: float
+                          ) -> tuple[Rotation, float]:
+        g = self.gains
+        grav = self.params.g
+        hover = self._hover_thrust
+        kp = np.array([g.vel_p_xy, g.vel_p_xy, g.vel_p_z])
+        ki = np.array([g.vel_i_xy, g.vel_i_xy, g.vel_i_z])
+        kd = np.array([g.vel_d_xy, g.vel_d_xy, g.vel_d_z])
+        # derivative of the measured velocity, low-pass filtered
+        if self._prev_vel is not None:
+            a = _lowpass_alpha(g.d_cutoff_hz, dt)
+            self._vel_d = self._vel_d + a * ((s.velocity - self._prev_vel) / dt - self._vel_d)
+        self._prev_vel = s.velocity.copy()
+        vel_err = vel_sp - s.velocity
+        acc_sp = kp * vel_err + self._vel_int - kd * self._vel_d
+        # acceleration -> thrust vector (PX4 _accelerationControl)
+        body_z = np.array([-acc_sp[0], -acc_sp[1], grav])
+        body_z /= np.linalg.norm(body_z)
+        body_z = _limit_tilt(body_z, math.radians(g.tilt_max_deg))
+        collective = acc_sp[2] * (hover / grav) - hover
+        collective /= body_z[2]
+        collective = min(collective, -g.thrust_min)
+        thr = body_z * collective
+        # saturation with vertical priority
+        thr_z = min(max(thr[2], -g.thrust_max), -g.thrust_min)
+        sat_up, sat_down = thr[2] < -g.thrust_max, thr[2] >= -g.thrust_min
+        thr[2] = thr_z
+        xy_max = math.sqrt(max(g.thrust_max**2 - thr_z**2, 0.0))
+        tilt_xy_max = abs(thr_z) * math.tan(math.radians(g.tilt_max_deg))
+        xy_max = min(xy_max, tilt_xy_max)
+        n_xy = float(np.hypot(thr[0], thr[1]))
+        if n_xy > xy_max:
+            thr[:2] *= xy_max / n_xy
+        # anti-windup: vertical stop in the saturating direction, horizontal tracking ARW (Rundqwist)
+        if (sat_up and vel_err[2] < 0) or (sat_down and vel_err[2] > 0) or s.landed:
+            vel_err[2] = 0.0
+        acc_xy_produced = thr[:2] * (grav / hover)
+        arw = 2.0 / max(g.vel_p_xy, 1e-6)
+        vel_err[:2] -= arw * (acc_sp[:2] - acc_xy_produced)
+        self._vel_int = self._vel_int + ki * vel_err * dt
+        self._vel_int[2] = min(max(self._vel_int[2], -grav), grav)
+        if s.landed:
+            self._vel_int[:2] = 0.0
+        self.last_thrust_vector = thr
+        thrust = float(np.linalg.norm(thr))
+        return attitude_from_thrust_vector(-thr, yaw_sp), thrust
+
+    # --- attitude (mc_att_control) ------------------------------------------------------------------------
+
+    def _attitude_control(self, s: _FlightState, q_sp: Rotation, ff: np.ndarray | None = None) -> np.ndarray:
+        """Body-rate setpoint from the quaternion error, roll/pitch first, yaw weighted (PX4)."""
+        g = self.gains
+        q = s.rot
+        e_z = q.as_matrix()[:, 2]
+        e_z_d = q_sp.as_matrix()[:, 2]
+        axis = np.cross(e_z, e_z_d)
+        sin_a, cos_a = float(np.linalg.norm(axis)), float(np.dot(e_z, e_z_d))
+        if sin_a < 1e-9 and cos_a < 0:  # opposite thrust directions: full attitude control
+            qd_red = q_sp
+        else:
+            angle = math.atan2(sin_a, cos_a)
+            rv = axis / sin_a * angle if sin_a > 1e-12 else np.zeros(3)
+            qd_red = Rotation.from_rotvec(rv) * q
+        q_mix = (qd_red.inv() * q_sp).as_quat(canonical=True, scalar_first=True)
+        w = min(max(q_mix[0], -1.0), 1.0)
+        z = min(max(q_mix[3], -1.0), 1.0)
+        yaw_part = Rotation.from_quat([math.cos(g.yaw_weight * math.acos(w)), 0.0, 0.0,
+                                       math.sin(g.yaw_weight * math.asin(z))], scalar_first=True)
+        qd = qd_red * yaw_part
+        qe = (q.inv() * qd).as_quat(canonical=True, scalar_first=True)
+        eq = 2.0 * qe[1:]
+        kp = np.array([g.att_p_roll, g.att_p_pitch, g.att_p_yaw / max(g.yaw_weight, 1e-3)])
+        rates = eq * kp
+        if ff is not None:
+            rates = rates + ff
+        rmax = np.radians([g.rate_max_rp_deg_s, g.rate_max_rp_deg_s, g.rate_max_yaw_deg_s])
+        return np.clip(rates, -rmax, rmax)
+
+    # --- rates (mc_rate_control) ----------------------------------------------------------------------------
+
+    def _rate_control(self, dt: float, s: _FlightState, rates_sp: np.ndarray, thrust: float) -> np.ndarray:
+        g = self.gains
+        kp = np.array([g.rate_p_rp, g.rate_p_rp, g.rate_p_yaw])
+        ki = np.array([g.rate_i_rp, g.rate_i_rp, g.rate_i_yaw])
+        kd = np.array([g.rate_d_rp, g.rate_d_rp, g.rate_d_yaw])
+        rates = s.body_rates
+        if self._prev_rates is not None:
+            a = _lowpass_alpha(g.d_cutoff_hz, dt)
+            self._rate_d = self._rate_d + a * ((rates - self._prev_rates) / dt - self._rate_d)
+        self._prev_rates = rates.copy()
+        err = rates_sp - rates
+        alpha = kp * err + self._rate_int - kd * self._rate_d
+        torque = self._J * alpha + np.cross(rates, self._J * rates)
+        if s.landed and thrust < self._hover_thrust:
+            self._rate_int[:] = 0.0  # PX4 resets the rate integrators while landed
+        else:
+            lim = g.rate_int_lim * self._torque_max / self._J
+            saturated = np.abs(torque) >= self._torque_max
+            grow = ~(saturated & (np.sign(err) == np.sign(torque)))
+            self._rate_int = np.clip(self._rate_int + np.where(grow, ki * err * dt, 0.0), -lim, lim)
+        return np.clip(torque, -self._torque_max, self._torque_max)
+
+    # --- mixer ---------------------------------------------------------------------------------------------
+
+    def mix(self, u: np.ndarray) -> np.ndarray:
+        """Desaturate u = [F_z, M_x, M_y, M_z] so that eq. 4 can produce it within the rotor limits:
+        keep roll/pitch (shift collective thrust, or scale roll/pitch if they alone do not fit), then
+        fit as much yaw as possible. Returns the achievable wrench."""
+        u = np.asarray(u, dtype=float)
+        lo, hi = self._w2_lo, self._w2_hi
+        t_part = np.linalg.solve(self._mixer, [u[0], 0.0, 0.0, 0.0])
+        rp = np.linalg.solve(self._mixer, [0.0, u[1], u[2], 0.0])
+        yw = np.linalg.solve(self._mixer, [0.0, 0.0, 0.0, u[3]])
+        t = float(t_part[0])  # identical for the four rotors
+        span = float(rp.max() - rp.min())
+        if span > hi - lo:
+            rp = rp * (hi - lo) / span
+        t = min(max(t, lo - rp.min()), hi - rp.max())
+        base = t + rp
+        k = 1.0
+        for b, y in zip(base, yw):
+            if y > 0:
+                k = min(k, (hi - b) / y)
+            elif y < 0:
+                k = min(k, (lo - b) / y)
+        w2 = base + max(k, 0.0) * yw
+        return self._mixer @ w2
+
+
+def _limit_tilt(body_z: np.ndarray, tilt_max: float) -> np.ndarray:
+    """Limit the angle between *body_z* (NED, unit) and straight up (0, 0, 1 in the down-pointing z)."""
+    up = np.array([0.0, 0.0, 1.0])
+    cos_t = float(np.dot(body_z, up))
+    if cos_t >= math.cos(tilt_max):
+        return body_z
+    horiz = body_z - cos_t * up
+    n = np.linalg.norm(horiz)
+    if n < 1e-12:
+        return up
+    return math.cos(tilt_max) * up + math.sin(tilt_max) * horiz / n
+
+
+def _lowpass_alpha(cutoff_hz: float, dt: float) -> float:
+    if cutoff_hz <= 0:
+        return 1.0
+    return 1.0 - math.exp(-2.0 * math.pi * cutoff_hz * dt)

@@ -1,0 +1,412 @@
+"""The SITL's truth model: the shared nonlinear quadrotor (eq. 1-5) driven through its motors.
+
+Per physics sub-step (``physics_rate_hz``) the commanded wrench u = [F_z, M_x, M_y, M_z] goes through
+
+1. the inverse of eq. 4 (:func:`quad_offboard.vehicle.inverse_motor_map`), clipped at the rotor-speed
+   limits, so thrust and torques saturate as on a real vehicle;
+2. a first-order motor lag on each rotor speed (time constant ``motor_tau_s``, exact exponential
+   update; 0 = ideal motors);
+3. eq. 4 (:func:`quad_offboard.vehicle.motor_map`) with the scripted ``motor_efficiency`` losses;
+4. eq. 5 (:func:`quad_offboard.vehicle.dynamics`) with the gyroscopic term of the net rotor speed
+   (:func:`quad_offboard.vehicle.net_rotor_speed`), aerodynamic drag on the air-relative velocity
+   (mean wind plus Dryden gusts, :mod:`sitl.wind`), the scripted forces and torques and payload mass
+   steps (:func:`quad_offboard.scenario.disturbance_at`), integrated by
+   :func:`quad_offboard.vehicle.rk4_step`;
+5. ground contact at z = 0 (local NED, z down): the vehicle rests on the ground until the thrust
+   exceeds its weight, never falls through, and reports ``landed``; a touchdown that is too fast or too
+   tilted, or a near-ground tilt beyond ``crash_tilt_deg``, is a crash (``crashed``, ``crash_reason``).
+
+Sensor noise and telemetry latency are applied in :meth:`TruthVehicle.measurement`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from quad_offboard.config import ConfigError, build_dataclass
+from quad_offboard.scenario import Disturbance, Event, TruthSpec, disturbance_at
+from quad_offboard.vehicle import (
+    VehicleParams,
+    dynamics,
+    euler_rates_to_body_rates,
+    inverse_motor_map,
+    motor_map,
+    net_rotor_speed,
+    rk4_step,
+    rotation_matrix,
+)
+from sitl.wind import DrydenWind, WindConfig
+
+GRAVITY_NED = np.array([0.0, 0.0, 1.0])
+
+
+@dataclass(frozen=True)
+class DragConfig:
+    """Aerodynamic drag (``physics.drag``): off by default so the truth model is eq. 5 exactly.
+
+    Force in the body frame on the air-relative velocity v_b: ``-linear_n_s_m * v_b -
+    quadratic_n_s2_m2 * |v_b| v_b`` (per body axis x, y, z); moment ``-angular_nm_s_rad * (p, q, r)``.
+    Wind acts on the vehicle only through this drag.
+    """
+
+    linear_n_s_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    quadratic_n_s2_m2: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    angular_nm_s_rad: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    def __post_init__(self) -> None:
+        for name in ("linear_n_s_m", "quadratic_n_s2_m2", "angular_nm_s_rad"):
+            if any(c < 0 for c in getattr(self, name)):
+                raise ConfigError(f"drag.{name}: coefficients must be >= 0, got {list(getattr(self, name))}")
+
+    @property
+    def translational(self) -> bool:
+        return any(self.linear_n_s_m) or any(self.quadratic_n_s2_m2)
+
+
+@dataclass(frozen=True)
+class NoiseConfig:
+    """Standard deviations of white sensor noise (``physics.noise``); 0 = perfect sensors."""
+
+    position_m: float = 0.0
+    velocity_m_s: float = 0.0
+    attitude_rad: float = 0.0
+    gyro_rad_s: float = 0.0
+    accel_m_s2: float = 0.0
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            if getattr(self, f.name) < 0:
+                raise ConfigError(f"noise.{f.name}: standard deviation must be >= 0, "
+                                  f"got {getattr(self, f.name)}")
+
+
+@dataclass(frozen=True)
+class GroundConfig:
+    """Ground contact and crash detection (``physics.ground``).
+
+    A touchdown faster than ``crash_touchdown_speed_m_s`` (vertical) or more tilted than
+    ``crash_touchdown_tilt_deg`` is a crash, as is a tilt above ``crash_tilt_deg`` within
+    ``crash_tilt_height_m`` of the ground.
+    """
+
+    crash_touchdown_speed_m_s: float = 3.0
+    crash_touchdown_tilt_deg: float = 35.0
+    crash_tilt_deg: float = 80.0
+    crash_tilt_height_m: float = 0.5
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            if getattr(self, f.name) <= 0:
+                raise ConfigError(f"ground.{f.name}: must be positive, got {getattr(self, f.name)}")
+
+
+@dataclass(frozen=True)
+class HomeConfig:
+    """Geodetic position of the local NED origin (home, on the ground); PX4 SITL's default."""
+
+    lat_deg: float = 47.397742
+    lon_deg: float = 8.545594
+    alt_m: float = 488.0
+
+    def __post_init__(self) -> None:
+        if not -90.0 <= self.lat_deg <= 90.0:
+            raise ConfigError(f"home.lat_deg: must be in [-90, 90], got {self.lat_deg}")
+        if not -180.0 <= self.lon_deg <= 180.0:
+            raise ConfigError(f"home.lon_deg: must be in [-180, 180], got {self.lon_deg}")
+
+
+@dataclass(frozen=True)
+class SitlPhysicsConfig:
+    """Truth-model settings (``physics:`` in config/sitl/*.yaml); see :func:`physics_config_from_dict`."""
+
+    physics_rate_hz: float = 1000.0
+    motor_tau_s: float = 0.02
+    drag: DragConfig = field(default_factory=DragConfig)
+    wind: WindConfig = field(default_factory=WindConfig)
+    noise: NoiseConfig = field(default_factory=NoiseConfig)
+    latency_s: float = 0.0
+    ground: GroundConfig = field(default_factory=GroundConfig)
+    home: HomeConfig = field(default_factory=HomeConfig)
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if not 50.0 <= self.physics_rate_hz <= 100000.0:
+            raise ConfigError(f"physics_rate_hz: must be in [50, 100000], got {self.physics_rate_hz}")
+        if self.motor_tau_s < 0:
+            raise ConfigError(f"motor_tau_s: must be >= 0 (0 = ideal motors), got {self.motor_tau_s}")
+        if not 0 <= self.latency_s <= 5.0:
+            raise ConfigError(f"latency_s: must be in [0, 5] s, got {self.latency_s}")
+        if self.wind.active and not self.drag.translational:
+            raise ConfigError("wind: the wind acts through drag, but drag.linear_n_s_m and "
+                              "drag.quadratic_n_s2_m2 are all zero; set a drag coefficient (e.g. "
+                              "drag: {linear_n_s_m: [0.3, 0.3, 0.5]}) or remove the wind")
+
+
+def physics_config_from_dict(data: dict | None, where: str = "physics") -> SitlPhysicsConfig:
+    """Build a :class:`SitlPhysicsConfig` from a YAML mapping (unknown keys are errors with hints)."""
+    return build_dataclass(SitlPhysicsConfig, data or {}, where=where)
+
+
+@dataclass(frozen=True)
+class Measurement:
+    """What the autopilot's sensors/estimator report at ``time_s`` (simulated seconds since start).
+
+    position/velocity: local NED (m, m/s); euler: (roll, pitch, yaw) rad; q: (w, x, y, z) body->NED;
+    body_rates: (p, q, r) rad/s; accel: specific force in the body frame (FRD), m/s^2, as HIGHRES_IMU
+    reports it (about (0, 0, -g) at rest); rotor_speeds rad/s; landed: on the ground.
+    """
+
+    time_s: float
+    position: np.ndarray
+    velocity: np.ndarray
+    euler: np.ndarray
+    q: np.ndarray
+    body_rates: np.ndarray
+    accel: np.ndarray
+    rotor_speeds: np.ndarray
+    landed: bool
+
+
+def euler_to_quaternion(euler: np.ndarray) -> np.ndarray:
+    """(roll, pitch, yaw) ZYX -> quaternion (w, x, y, z) of R of eq. 1."""
+    return Rotation.from_euler("ZYX", [euler[2], euler[1], euler[0]]).as_quat(scalar_first=True)
+
+
+class TruthVehicle:
+    """The simulated vehicle. ``estimated`` is what the autopilot believes (the vehicle YAML);
+    ``truth`` scales it to the true plant (mass and inertia, paper §5)."""
+
+    def __init__(self, estimated: VehicleParams, truth: TruthSpec | None = None,
+                 config: SitlPhysicsConfig | None = None, events: tuple[Event, ...] | list[Event] = (),
+                 seed: int | None = None) -> None:
+        truth = truth or TruthSpec()
+        self.config = config or SitlPhysicsConfig()
+        self.estimated = estimated
+        #: the true plant (eq. 5 parameters)
+        self.params = estimated.scaled(truth.mass_scale, truth.inertia_scale)
+        self.events = tuple(events)
+        self._rng = np.random.default_rng(self.config.seed if seed is None else seed)
+        self.substep_s = 1.0 / self.config.physics_rate_hz
+        self._wind = DrydenWind(self.config.wind, self.substep_s, self._rng)
+        self._mass_cache: dict[float, VehicleParams] = {1.0: self.params}
+        self._no_disturbance = Disturbance(np.zeros(3), np.zeros(3), 1.0, np.ones(4))
+        self.t = 0.0
+        self.x = np.zeros(12)
+        self.rotor_speeds = np.zeros(4)
+        self.u_applied = np.zeros(4)
+        self.landed = True
+        self.crashed = False
+        self.crash_reason: str | None = None
+        self.held = False
+        self.events_t0: float | None = None
+        self.steps = 0
+        self._accel_ned = np.zeros(3)
+        self._samples: deque[Measurement] = deque()
+        self._record()
+
+    # --- set-up -------------------------------------------------------------------------------------
+
+    def spawn(self, x0: np.ndarray, hold: bool = False) -> None:
+        """Place the vehicle at state *x0* (eq. 6, local NED). Airborne with *hold*: held still at x0
+        until :meth:`release_hold`; at or below z = 0: resting on the ground (landed)."""
+        x0 = np.array(x0, dtype=float)
+        if x0.shape != (12,) or not np.all(np.isfinite(x0)):
+            raise ValueError(f"spawn: x0 must be 12 finite numbers (eq. 6), got {x0.tolist()}")
+        self.x = x0
+        self.crashed, self.crash_reason = False, None
+        if x0[2] >= 0.0:
+            self._rest_on_ground()
+            self.held = False
+        else:
+            self.landed = False
+            self.held = bool(hold)
+        self._accel_ned = np.zeros(3)
+        self._samples.clear()
+        self._record()
+
+    def release_hold(self) -> None:
+        """Let a held vehicle go (offboard has engaged): the integration starts from the spawn state."""
+        self.held = False
+
+    def start_events(self, t0: float | None = None) -> None:
+        """Scenario t = 0 is now (or sim time *t0*): scripted events are timed from it."""
+        self.events_t0 = self.t if t0 is None else float(t0)
+
+    @property
+    def scenario_time(self) -> float | None:
+        """Seconds since :meth:`start_events`, or None before."""
+        return None if self.events_t0 is None else self.t - self.events_t0
+
+    @property
+    def wind_ned(self) -> np.ndarray:
+        return self._wind.velocity_ned
+
+    # --- stepping -------------------------------------------------------------------------------------
+
+    def disturbance(self) -> Disturbance:
+        """The scripted events acting now (none before :meth:`start_events`)."""
+        if self.events_t0 is None or not self.events:
+            return self._no_disturbance
+        return disturbance_at(self.events, self.t - self.events_t0)
+
+    def _params_for(self, mass_factor: float) -> VehicleParams:
+        p = self._mass_cache.get(mass_factor)
+        if p is None:
+            p = dataclasses.replace(self.params, mass_kg=self.params.mass_kg * mass_factor)
+            self._mass_cache[mass_factor] = p
+        return p
+
+    def _drag(self, x: np.ndarray, wind: np.ndarray) -> tuple[np.ndarray | None, np.ndarray | None]:
+        d = self.config.drag
+        force = torque = None
+        if d.translational:
+            R = rotation_matrix(x[3], x[4], x[5])
+            v_b = R.T @ (x[6:9] - wind)
+            f_b = -np.asarray(d.linear_n_s_m) * v_b - np.asarray(d.quadratic_n_s2_m2) * np.abs(v_b) * v_b
+            force = R @ f_b
+        if any(d.angular_nm_s_rad):
+            pqr = euler_rates_to_body_rates(x[3], x[4], x[9:12])
+            torque = -np.asarray(d.angular_nm_s_rad) * pqr
+        return force, torque
+
+    def _derivative(self, x: np.ndarray, u: np.ndarray, p: VehicleParams, omega_r: float,
+                    dist: Disturbance, wind: np.ndarray) -> np.ndarray:
+        force, torque = self._drag(x, wind)
+        f_ext = dist.force_ned if force is None else dist.force_ned + force
+        t_ext = dist.torque_body if torque is None else dist.torque_body + torque
+        return dynamics(x, u, p, omega_r=omega_r, force_ned=f_ext, torque_body=t_ext)
+
+    def step(self, dt: float, u_cmd: np.ndarray) -> None:
+        """Advance the truth by *dt* seconds with the wrench *u_cmd* = [F_z, M_x, M_y, M_z] commanded
+        (held over dt, integrated in sub-steps of at most 1 / physics_rate_hz)."""
+        u_cmd = np.asarray(u_cmd, dtype=float)
+        if u_cmd.shape != (4,) or not np.all(np.isfinite(u_cmd)):
+            raise ValueError(f"u_cmd must be 4 finite numbers [F_z, M_x, M_y, M_z], got {u_cmd.tolist()}")
+        if not dt > 0:
+            raise ValueError(f"dt must be positive, got {dt}")
+        n = max(1, int(math.ceil(dt * self.config.physics_rate_hz - 1e-9)))
+        h = dt / n
+        w_cmd = inverse_motor_map(u_cmd, self.params, saturate=True)
+        tau = self.config.motor_tau_s
+        alpha = 1.0 - math.exp(-h / tau) if tau > 0 else 1.0
+        for _ in range(n):
+            self.rotor_speeds = self.rotor_speeds + alpha * (w_cmd - self.rotor_speeds)
+            dist = self.disturbance()
+            p = self._params_for(dist.mass_factor)
+            u = motor_map(self.rotor_speeds * np.sqrt(dist.motor_efficiency), p)
+            omega_r = net_rotor_speed(self.rotor_speeds)
+            wind = self._wind.step()
+            self.u_applied = u
+            if not (self.held or self.crashed):
+                self._integrate(h, u, p, omega_r, dist, wind)
+            else:
+                self._accel_ned = np.zeros(3)
+            self.t += h
+            self.steps += 1
+        self._record()
+
+    def _integrate(self, h: float, u: np.ndarray, p: VehicleParams, omega_r: float,
+                   dist: Disturbance, wind: np.ndarray) -> None:
+        def f(x: np.ndarray) -> np.ndarray:
+            return self._derivative(x, u, p, omega_r, dist, wind)
+
+        if self.landed and f(self.x)[8] >= 0.0:
+            # resting on the ground: the ground carries the weight until the thrust exceeds it
+            self._accel_ned = np.zeros(3)
+            return
+        x_prev = self.x
+        x_new = rk4_step(f, self.x, h)
+        self._accel_ned = (x_new[6:9] - x_prev[6:9]) / h
+        if x_new[2] >= 0.0:
+            self._touchdown(x_new)
+        else:
+            self.x = x_new
+            self.landed = False
+            self._check_tilt_crash()
+
+    def _tilt_deg(self, x: np.ndarray) -> float:
+        c = math.cos(x[3]) * math.cos(x[4])
+        return math.degrees(math.acos(max(-1.0, min(1.0, c))))
+
+    def _touchdown(self, x_new: np.ndarray) -> None:
+        g = self.config.ground
+        was_airborne = not self.landed
+        vz, tilt = float(x_new[8]), self._tilt_deg(x_new)
+        self.x = x_new
+        if was_airborne and vz > g.crash_touchdown_speed_m_s:
+            self._crash(f"touchdown at {vz:.2f} m/s vertical (limit {g.crash_touchdown_speed_m_s:g} m/s)")
+        elif was_airborne and tilt > g.crash_touchdown_tilt_deg:
+            self._crash(f"touchdown tilted {tilt:.0f} deg (limit {g.crash_touchdown_tilt_deg:g} deg)")
+        else:
+            self._rest_on_ground()
+        self._accel_ned = np.zeros(3)
+
+    def _check_tilt_crash(self) -> None:
+        g = self.config.ground
+        if -self.x[2] < g.crash_tilt_height_m:
+            tilt = self._tilt_deg(self.x)
+            if tilt > g.crash_tilt_deg:
+                self._crash(f"tilted {tilt:.0f} deg at {-self.x[2]:.2f} m above ground "
+                            f"(limit {g.crash_tilt_deg:g} deg)")
+
+    def _rest_on_ground(self) -> None:
+        x = self.x.copy()
+        x[2] = 0.0
+        x[3:5] = 0.0
+        x[6:12] = 0.0
+        self.x = x
+        self.landed = True
+
+    def _crash(self, reason: str) -> None:
+        x = self.x.copy()
+        x[2] = 0.0
+        x[6:12] = 0.0
+        self.x = x
+        self.crashed = True
+        self.crash_reason = reason
+        self.landed = True
+
+    # --- sensing --------------------------------------------------------------------------------------
+
+    def truth(self) -> Measurement:
+        """The exact current state as a :class:`Measurement` (no noise, no latency)."""
+        x = self.x
+        R = rotation_matrix(x[3], x[4], x[5])
+        accel = R.T @ (self._accel_ned - self.params.g * GRAVITY_NED)
+        return Measurement(
+            time_s=self.t, position=x[0:3].copy(), velocity=x[6:9].copy(), euler=x[3:6].copy(),
+            q=euler_to_quaternion(x[3:6]), body_rates=euler_rates_to_body_rates(x[3], x[4], x[9:12]),
+            accel=accel, rotor_speeds=self.rotor_speeds.copy(), landed=self.landed,
+        )
+
+    def _noisy(self, m: Measurement) -> Measurement:
+        nz = self.config.noise
+        if not any(dataclasses.astuple(nz)):
+            return m
+        r = self._rng
+        euler = m.euler + nz.attitude_rad * r.standard_normal(3)
+        return dataclasses.replace(
+            m, position=m.position + nz.position_m * r.standard_normal(3),
+            velocity=m.velocity + nz.velocity_m_s * r.standard_normal(3), euler=euler,
+            q=euler_to_quaternion(euler), body_rates=m.body_rates + nz.gyro_rad_s * r.standard_normal(3),
+            accel=m.accel + nz.accel_m_s2 * r.standard_normal(3),
+        )
+
+    def _record(self) -> None:
+        self._samples.append(self._noisy(self.truth()))
+        horizon = self.config.latency_s + 1e-9
+        while len(self._samples) > 1 and self._samples[1].time_s <= self.t - horizon:
+            self._samples.popleft()
+
+    def measurement(self) -> Measurement:
+        """The sensor reading the autopilot has now: noisy as configured and ``latency_s`` old
+        (``time_s`` is the instant it describes)."""
+        if self.config.latency_s <= 0:
+            return self._samples[-1]
+        return self._samples[0]
