@@ -23,6 +23,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import numpy as np
+import scipy.linalg
 from scipy.linalg import solve_triangular
 
 from quad_offboard.design.nominal import DesignError
@@ -49,11 +50,13 @@ def ldu_decomposition(K: np.ndarray, tol: float = 1e-10) -> tuple[np.ndarray, np
     for k in range(m):
         pivot = W[k, k]
         if abs(pivot) <= tol * scale:
-            minors = leading_principal_minors(K)
+            with np.errstate(all="ignore"):
+                minors = leading_principal_minors(K)
             shown = ", ".join(f"Delta_{i + 1} = {d:.6g}" for i, d in enumerate(minors))
+            rel = abs(pivot) / scale if scale else 0.0
             raise DesignError(
                 f"leading principal minor Delta_{k + 1} of K_p is zero (pivot {pivot:.3g}, relative "
-                f"{abs(pivot) / scale:.2g} <= tol {tol:g}); minors: {shown}. The LDS decomposition of eq. 18 "
+                f"{rel:.2g} <= tol {tol:g}); minors: {shown}. The LDS decomposition of eq. 18 "
                 "needs all leading minors nonzero: reorder the outputs (rows of C) or the inputs so that the "
                 "leading blocks of K_p are nonsingular"
             )
@@ -101,6 +104,19 @@ def lds_decomposition(Kp: np.ndarray, gamma: Sequence[float] | float | None = No
     L = np.tril(L)
     np.fill_diagonal(L, 1.0)
     return L, D, S
+
+
+def lds_input_order(Kp: np.ndarray) -> list[int] | None:
+    """A column (input) order P with nonzero leading minors of K_p P, or None if K_p is singular.
+
+    From the partially pivoted LU of K_p^T (scipy.linalg.lu): K_p^T = P L U gives K_p P = U^T L^T,
+    whose leading minors are the products of the diagonal of U.
+    """
+    Kp = _square(Kp, "K_p")
+    P, _, U = scipy.linalg.lu(Kp.T)
+    if np.min(np.abs(np.diag(U))) <= 1e-12 * max(np.max(np.abs(Kp)), 1e-300):
+        return None
+    return [int(np.argmax(P[:, k])) for k in range(Kp.shape[0])]
 
 
 def lds_signs(Kp: np.ndarray, tol: float = 1e-10) -> np.ndarray:

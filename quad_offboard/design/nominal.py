@@ -113,8 +113,18 @@ class NominalDesign:
 
 
 def nominal_design(plant: LinearPlant, poles: Sequence[float] | float = -2.0,
-                   degrees: Sequence[int] | None = None) -> NominalDesign:
-    """Compute K_p, K_0, K_x, K_r (eq. 26-27, 52) for *plant* with reference-model *poles*."""
+                   degrees: Sequence[int] | None = None, check: bool = True) -> NominalDesign:
+    """Compute K_p, K_0, K_x, K_r (eq. 26-27, 52) for *plant* with reference-model *poles*.
+
+    With ``check`` (default) the plant assumptions (1)-(3) of §3.1 that the nominal design needs are
+    verified first (:func:`quad_offboard.design.checks.plant_checks`) and the first failure raises
+    :class:`DesignError` with its diagnostic. Condition (4), the leading minors of K_p, matters only for
+    the LDS factorisation of the adaptive law and is checked by ``lds_decomposition``.
+    """
+    if check:
+        from quad_offboard.design.checks import NOMINAL_CHECKS, plant_checks, require_plant_checks
+
+        require_plant_checks([r for r in plant_checks(plant, degrees) if r.name in NOMINAL_CHECKS])
     degrees = list(degrees) if degrees is not None else interactor_degrees(plant)
     Kp = high_frequency_gain(plant, degrees)
     if abs(np.linalg.det(Kp)) < 1e-12 * max(1.0, np.max(np.abs(Kp))) ** Kp.shape[0]:
