@@ -1,0 +1,72 @@
+"""Build a controller from a preset: ``build_controller("recommended", estimated_params)``.
+
+A preset is a YAML file in ``config/controllers/`` (``paper``, ``recommended``, ``fixed``, ``pid``)
+or a path. Its ``type`` selects the implementation: ``mrac`` (:class:`~quad_offboard.control.mrac.
+MRACController`, keys of :class:`~quad_offboard.control.mrac.MRACConfig`) or ``pid`` (the PX4-style
+cascade of :mod:`quad_offboard.control.pid`). Unknown keys raise :class:`~quad_offboard.config.ConfigError`.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Literal
+
+from quad_offboard.config import ConfigError, build_dataclass, load_yaml, resolve_config
+from quad_offboard.control.base import Controller
+from quad_offboard.control.mrac import MRACConfig, MRACController
+from quad_offboard.design.plant import LinearPlant, quadrotor_plant, rate_plant
+from quad_offboard.vehicle.dynamics import hover_operating_point
+from quad_offboard.vehicle.params import VehicleParams
+
+PlantKind = Literal["thrust-torque", "rates"]
+CONTROLLER_TYPES = ("mrac", "pid")
+
+
+def design_plant(estimated: VehicleParams, plant_kind: PlantKind = "thrust-torque",
+                 heading_rad: float = 0.0) -> LinearPlant:
+    """The linear design plant (eq. 9-16, or the rate plant) at hover with heading *heading_rad*."""
+    if plant_kind == "thrust-torque":
+        return quadrotor_plant(estimated, hover_operating_point(estimated, psi=heading_rad))
+    if plant_kind == "rates":
+        return rate_plant(estimated, psi=heading_rad)
+    raise ConfigError(f"plant_kind must be 'thrust-torque' or 'rates', got {plant_kind!r}")
+
+
+def load_preset(preset: str | Path) -> tuple[str, dict]:
+    """(name, mapping) of a preset name or path; the mapping must carry ``type: mrac|pid``."""
+    path = resolve_config(preset, "controllers")
+    data = load_yaml(path)
+    kind = data.get("type")
+    if kind not in CONTROLLER_TYPES:
+        raise ConfigError(f"{path}: type: must be one of {', '.join(CONTROLLER_TYPES)}, got {kind!r}")
+    return path.stem, data
+
+
+def mrac_config(data: dict, where: str = "controller") -> MRACConfig:
+    """Validate a ``type: mrac`` mapping into :class:`MRACConfig` (unknown keys -> ConfigError)."""
+    try:
+        return build_dataclass(MRACConfig, data)
+    except ConfigError as exc:
+        raise ConfigError(f"{where}: {exc}") from exc
+
+
+def build_controller(preset: str | Path, estimated: VehicleParams, *, plant_kind: PlantKind = "thrust-torque",
+                     heading_rad: float = 0.0, rate_hz: float = 250.0) -> Controller:
+    """The controller of *preset* designed on the *estimated* vehicle parameters.
+
+    *plant_kind* ``thrust-torque`` commands [F_z, M_x, M_y, M_z]; ``rates`` commands [F_z, p, q, r]
+    (behind an autopilot's rate loop). The design operating point is hover at *heading_rad*; the
+    controller steps at *rate_hz*.
+    """
+    name, data = load_preset(preset)
+    where = str(resolve_config(preset, "controllers"))
+    if data["type"] == "pid":
+        from quad_offboard.control import pid
+
+        try:
+            return pid.build_from_config(data, estimated, plant_kind, heading_rad, rate_hz)
+        except ConfigError as exc:
+            raise ConfigError(f"{where}: {exc}") from exc
+    cfg = mrac_config(data, where)
+    plant = design_plant(estimated, plant_kind, heading_rad)
+    return MRACController(name, cfg, plant, rate_hz=rate_hz)

@@ -1,0 +1,473 @@
+"""The LDS-MRAC of the paper (eq. 28-46) as a discrete-time stepper, plus the fixed nominal controller.
+
+Control law (eq. 28, 31) in deviation coordinates of the design plant (eq. 8)::
+
+    u = u_hat + Theta^T omega,   omega = [x - x_hat, r (, 1)]
+
+with r = xi_m(s)[y_d - y_hat] (eq. 24) and an optional constant bias entry. The tracking error
+e = y - y_m, y_m = xi_m^{-1}(s)[r], is parametrised with K_p = L D S (eq. 32-40)::
+
+    zeta = F[omega],  rho = Theta^T zeta - F[Theta^T omega],  e_bar = xi_m F[e]    (eq. 35, 39)
+    eta_i = [e_bar_1, ..., e_bar_{i-1}]                                             (eq. 36)
+    epsilon = [0, lambda_i^T eta_i] + e_bar + Psi rho                               (eq. 39)
+    m^2 = 1 + zeta^T zeta + rho^T rho + sum_i eta_i^T eta_i                         (eq. 41)
+    dTheta^T/dt = -D epsilon zeta^T / m^2                                           (eq. 42)
+    dPsi/dt     = -Gamma epsilon rho^T / m^2                                        (eq. 43)
+    dlambda_i/dt = -Gamma_lambda epsilon_i eta_i / m^2                              (eq. 44)
+
+F(s) = 1/f(s) with ONE scalar f of degree max l_i (so F commutes with the LDS factors). All filters
+are discretised exactly (:mod:`quad_offboard.control.filters`).
+
+Integration of eq. 42-44 over one period. With the regressors frozen over the period and epsilon
+affine in the parameters (epsilon depends on Theta through rho, on Psi and on lambda_i), the
+normalised gradient flow is a *linear* ODE whose epsilon obeys
+
+    d epsilon / dt = -K epsilon / m^2,
+    K = Gamma_theta Psi diag(zeta^T M_j zeta) D_theta + Gamma_psi rho^T rho I
+        + Gamma_lambda diag(eta_i^T eta_i),
+
+(M_j the mask of column j of Theta). Its exact solution over one period is applied
+(``integrator: exact``): the parameters move by -gain * (integral of epsilon over the period), the
+integral being expm-based. For Psi near Psi* = DS, K is similar to a positive semidefinite matrix,
+so the step is a contraction for ANY period, however large D is. ``integrator: euler`` is the explicit
+step (epsilon held over the period), kept for the ablation that shows it diverge with the paper's D.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+import scipy.linalg
+
+from quad_offboard.config import ConfigError
+from quad_offboard.control.base import ControlOutput, ReferenceSample
+from quad_offboard.control.filters import VectorFilter, monic_power
+from quad_offboard.design import NominalDesign, nominal_design
+from quad_offboard.design.lds import lds_decomposition, ldu_decomposition
+from quad_offboard.design.nominal import DesignError
+from quad_offboard.design.plant import LinearPlant
+from quad_offboard.trajectories import reference_input
+
+
+@dataclass(frozen=True)
+class RobustConfig:
+    """Robust modifications of eq. 42-44 (all off by default, i.e. the law as printed).
+
+    * ``sigma``: sigma-modification, leakage (1/s) of Theta, Psi, lambda toward their initial values;
+    * ``dead_zone``: no adaptation while |epsilon| / m is below this (units of e_bar);
+    * ``theta_bound_rel``: projection of every adapted Theta entry onto
+      Theta_0 +- theta_bound_rel * (|Theta_0| of the entry, or the column's largest |Theta_0| where
+      Theta_0 is zero); ``bias_bound`` (one per input, in input units) bounds the bias row;
+    * ``psi_min_rel``: projection keeping sign(d_i) Psi_ii >= psi_min_rel |Psi_0,ii| (Psi keeps the
+      sign eq. 18 gives D, so K above stays a contraction).
+    """
+
+    sigma: float = 0.0
+    dead_zone: float = 0.0
+    theta_bound_rel: float | None = None
+    bias_bound: list[float] | None = None
+    psi_min_rel: float | None = None
+
+    def __post_init__(self) -> None:
+        if self.sigma < 0 or self.dead_zone < 0:
+            raise ConfigError("robust.sigma and robust.dead_zone must be >= 0")
+        if self.theta_bound_rel is not None and self.theta_bound_rel <= 0:
+            raise ConfigError("robust.theta_bound_rel must be positive (or null for no projection)")
+        if self.bias_bound is not None and any(b <= 0 for b in self.bias_bound):
+            raise ConfigError("robust.bias_bound entries must be positive (input units)")
+        if self.psi_min_rel is not None and not 0 < self.psi_min_rel <= 1:
+            raise ConfigError("robust.psi_min_rel must be in (0, 1]")
+
+
+GammaRule = Literal["hfg", "inverse-hfg"]
+
+
+@dataclass(frozen=True)
+class MRACConfig:
+    """A controller preset (``config/controllers/*.yaml`` with ``type: mrac``).
+
+    ``gamma`` selects the free gains gamma_i of eq. 18: ``hfg`` = |Delta_i/Delta_{i-1}| (= |k_pi| for a
+    diagonal K_p, the paper's §4.2 choice D(0) = K_p_hat), ``inverse-hfg`` = the reciprocal (equal
+    effective adaptation rate on every channel), or a list of four numbers. ``theta_gain``,
+    ``psi_gain`` and ``lambda_gain`` scale eq. 42 (D is multiplied by it), Gamma and Gamma_lambda_i
+    (both a multiple of I). ``psi_init``: ``identity-S`` = S(0) = I, L(0) = I (the paper), or ``hfg`` =
+    Psi(0) = L_hat^{-1} K_p_hat and lambda(0) from L_hat (the LDS of the estimated K_p for this gamma).
+    """
+
+    type: Literal["mrac"] = "mrac"
+    description: str = ""
+    adapt: bool = True
+    poles: float | list[float] = -2.0
+    filter_pole: float = -2.0
+    gamma: GammaRule | list[float] = "hfg"
+    theta_gain: float = 1.0
+    psi_gain: float = 1.0
+    lambda_gain: float = 1.0
+    psi_init: Literal["identity-S", "hfg"] = "identity-S"
+    bias: bool = False
+    mask: Literal["full", "nominal-support"] = "full"
+    reference_model_init: Literal["rest", "plant"] = "rest"
+    integrator: Literal["exact", "euler"] = "exact"
+    robust: RobustConfig = field(default_factory=RobustConfig)
+    alarm_theta_rel: float = 1.0
+
+    def __post_init__(self) -> None:
+        for name in ("theta_gain", "psi_gain", "lambda_gain"):
+            if getattr(self, name) < 0:
+                raise ConfigError(f"{name} must be >= 0, got {getattr(self, name)}")
+        if self.filter_pole >= 0:
+            raise ConfigError(f"filter_pole must be negative (a stable f(s)), got {self.filter_pole}")
+        poles = [self.poles] if isinstance(self.poles, float) else list(self.poles)
+        if any(p >= 0 for p in poles):
+            raise ConfigError(f"poles must be negative (a stable reference model), got {self.poles}")
+        if isinstance(self.gamma, list) and any(g <= 0 for g in self.gamma):
+            raise ConfigError(f"gamma entries must be positive (eq. 18), got {self.gamma}")
+        if self.alarm_theta_rel <= 0:
+            raise ConfigError("alarm_theta_rel must be positive")
+
+
+@dataclass(frozen=True)
+class LDSFactors:
+    """The LDS quantities the adaptive law needs for one estimated K_p (eq. 18, 60-61).
+
+    ``perm`` is the input permutation P with K_p P = L D S (identity unless a leading principal minor
+    of K_p itself is zero, e.g. the heading-90 deg design where x is driven by M_x); the Theta update
+    uses ``D_theta`` = P D and Psi estimates Psi* = L^{-1} K_p = D S P^T.
+    """
+
+    L: np.ndarray
+    D: np.ndarray
+    S: np.ndarray
+    perm: np.ndarray
+
+    @property
+    def D_theta(self) -> np.ndarray:
+        """P D: the gain matrix of eq. 42 in the plant's own input order."""
+        return self.perm @ self.D
+
+    @property
+    def psi_star(self) -> np.ndarray:
+        """D S P^T (= L^{-1} K_p): what Psi of eq. 43 estimates."""
+        return self.D @ self.S @ self.perm.T
+
+    @property
+    def lambda_star(self) -> list[np.ndarray]:
+        """lambda_i* of eq. 36: row i of L^{-1} - I below the diagonal."""
+        Li = np.linalg.inv(self.L)
+        return [Li[i, :i].copy() for i in range(self.L.shape[0])]
+
+
+def input_permutation(Kp: np.ndarray, keep_identity: float = 0.1) -> np.ndarray:
+    """P (a permutation matrix) such that K_p P has well-conditioned nonzero leading principal minors.
+
+    Condition (4) of §3.1 needs every leading minor of K_p nonzero; at a heading of 90 deg the x
+    output is driven by M_x and y by M_y, so Delta_2 of K_p itself vanishes and reordering the inputs
+    restores the LDS decomposition (eq. 18). Each permutation is scored by its smallest pivot relative
+    to max|K_p|; the identity is kept unless some ordering scores more than 1/*keep_identity* times
+    better. Raises :class:`DesignError` if no permutation works (K_p singular).
+    """
+    import itertools
+
+    m = Kp.shape[0]
+    scale = float(np.max(np.abs(Kp)))
+    scores = {}
+    for perm in itertools.permutations(range(m)):
+        try:
+            _, piv, _ = ldu_decomposition(Kp[:, list(perm)])
+        except DesignError:
+            continue
+        scores[perm] = float(np.min(np.abs(piv))) / scale
+    if not scores:
+        raise DesignError("no input ordering gives K_p nonzero leading principal minors: K_p is singular")
+    best = max(scores, key=scores.__getitem__)
+    ident = tuple(range(m))
+    chosen = ident if scores.get(ident, 0.0) >= keep_identity * scores[best] else best
+    return np.eye(m)[:, list(chosen)]
+
+
+def choose_gamma(Kp: np.ndarray, rule: GammaRule | list[float], perm: np.ndarray) -> np.ndarray:
+    """The free gains gamma_i of eq. 18 for *rule* (see :class:`MRACConfig`)."""
+    _, pivots, _ = ldu_decomposition(Kp @ perm)
+    if isinstance(rule, list):
+        g = np.asarray(rule, dtype=float)
+        if g.shape != pivots.shape:
+            raise ConfigError(f"gamma needs {pivots.size} entries (one per output), got {len(rule)}")
+        return g
+    if rule == "hfg":
+        return np.abs(pivots)
+    if rule == "inverse-hfg":
+        return 1.0 / np.abs(pivots)
+    raise ConfigError(f"gamma: unknown rule {rule!r}; use 'hfg', 'inverse-hfg' or a list of numbers")
+
+
+def lds_factors(Kp: np.ndarray, rule: GammaRule | list[float]) -> LDSFactors:
+    """The LDS decomposition (eq. 18) of K_p (after input permutation, if needed) for the gamma *rule*."""
+    P = input_permutation(Kp)
+    gamma = choose_gamma(Kp, rule, P)
+    L, D, S = lds_decomposition(Kp @ P, gamma)
+    return LDSFactors(L=L, D=D, S=S, perm=P)
+
+
+def effective_adaptation_rates(Kp_true: np.ndarray, factors: LDSFactors, theta_gain: float) -> np.ndarray:
+    """Per-channel rate (1/s) at which eq. 42 removes epsilon_i for a unit normalised regressor.
+
+    With epsilon = Psi* Theta_tilde^T zeta and dTheta^T/dt = -gain D_theta epsilon zeta^T / m^2, the
+    error decays as d epsilon/dt = -gain Psi* D_theta (zeta^T zeta / m^2) epsilon; zeta^T zeta / m^2 < 1,
+    so the eigenvalues of gain L^{-1} K_p D_theta bound the rates. Explicit Euler at period h is
+    stable only while h * rate < 2.
+    """
+    L = factors.L
+    k = theta_gain * np.linalg.solve(L, Kp_true) @ factors.D_theta
+    if np.allclose(k, np.diag(np.diag(k))):
+        return np.abs(np.diag(k))
+    return np.sort(np.abs(np.linalg.eigvals(k)))[::-1]
+
+
+def lyapunov_function(theta_tilde: np.ndarray, S: np.ndarray, psi_tilde: np.ndarray, psi_gain: float,
+                      lambda_tilde: list[np.ndarray], lambda_gain: float, theta_gain: float = 1.0) -> float:
+    """V of eq. 45: tr[Theta~ S Theta~^T]/gain + tr[Psi~^T Gamma^-1 Psi~] + sum lambda~^T Gamma_l^-1 lambda~.
+
+    (Eq. 45 prints tr[Theta~^T S Theta~]; with Theta of size (n+m) x m the product that is defined and
+    whose derivative is eq. 46 is Theta~ S Theta~^T.) Gamma = psi_gain I, Gamma_lambda = lambda_gain I.
+    """
+    v = float(np.trace(theta_tilde @ S @ theta_tilde.T)) / theta_gain
+    v += float(np.sum(psi_tilde**2)) / psi_gain
+    v += sum(float(lt @ lt) for lt in lambda_tilde) / lambda_gain
+    return v
+
+
+def controller_design(plant: LinearPlant, poles: float | list[float]) -> NominalDesign:
+    """The nominal design (eq. 26-27) with the plant checks of §3.1; a failure of condition (4) alone
+    (a zero leading minor of K_p) is accepted because :func:`input_permutation` reorders the inputs."""
+    try:
+        return nominal_design(plant, poles)
+    except DesignError as exc:
+        if "leading" not in str(exc):
+            raise
+        return nominal_design(plant, poles, check=False)
+
+
+def wrap_angle(a: float) -> float:
+    """a wrapped to (-pi, pi]."""
+    w = (a + np.pi) % (2 * np.pi) - np.pi
+    return np.pi if w == -np.pi else float(w)
+
+
+class MRACController:
+    """The multivariable LDS-MRAC (eq. 28-46); with ``adapt: false`` the fixed nominal controller.
+
+    Implements the :class:`~quad_offboard.control.base.Controller` protocol.
+    """
+
+    def __init__(self, name: str, config: MRACConfig, plant: LinearPlant, rate_hz: float = 250.0,
+                 design: NominalDesign | None = None) -> None:
+        if not rate_hz > 0:
+            raise ConfigError(f"rate_hz must be positive, got {rate_hz}")
+        self.name = name
+        self.config = config
+        self.plant = plant
+        self.period_s = 1.0 / float(rate_hz)
+        self.design = design or controller_design(plant, config.poles)
+        d = self.design
+        self.degrees = list(d.degrees)
+        self.m = plant.m
+        self.n = plant.n
+        self.n_omega = self.n + self.m + (1 if config.bias else 0)
+        self.factors = lds_factors(d.Kp, config.gamma)
+        self.theta0 = np.zeros((self.n_omega, self.m))
+        self.theta0[: self.n + self.m] = d.theta
+        if config.psi_init == "identity-S":
+            self.psi0 = self.factors.D @ self.factors.perm.T
+            self.lambda0 = [np.zeros(i) for i in range(self.m)]
+        else:
+            self.psi0 = self.factors.psi_star.copy()
+            self.lambda0 = self.factors.lambda_star
+        self.mask = self._build_mask()
+        self._theta_scale = self._projection_scale()
+        self.psi_index = plant.state_names.index("psi") if "psi" in plant.state_names else None
+        self.psi_output = plant.output_names.index("psi") if "psi" in plant.output_names else None
+        self.y_hat = plant.C @ plant.x_hat
+        f = monic_power(config.filter_pole, max(self.degrees))
+        h = self.period_s
+        self.f = f
+        self.zeta_filter = VectorFilter(f, (np.array([1.0]),), self.n_omega, h, hold="foh")
+        self.phi_filter = VectorFilter(f, (np.array([1.0]),), self.m, h, hold="zoh")
+        self.ebar_filters = [VectorFilter(f, (np.asarray(di),), 1, h, hold="foh") for di in d.xi_m]
+        one = (np.array([1.0]),)
+        self.ref_models = [VectorFilter(np.asarray(di), one, 1, h, hold="foh") for di in d.xi_m]
+        self.reset(0.0, plant.x_hat.copy())
+
+    # -- structure -----------------------------------------------------------------------------------
+
+    def _build_mask(self) -> np.ndarray:
+        """Which entries of Theta adapt: all (``full``) or the nominal support (``nominal-support``):
+        the entries where Theta_0 is nonzero, plus the bias row (the channel structure of eq. 26)."""
+        if self.config.mask == "full":
+            return np.ones((self.n_omega, self.m), dtype=bool)
+        tol = 1e-9 * np.max(np.abs(self.theta0), axis=0, keepdims=True)
+        mask = np.abs(self.theta0) > tol
+        if self.config.bias:
+            mask[-1, :] = True
+        return mask
+
+    def _projection_scale(self) -> np.ndarray:
+        """|Theta_0| per entry, or the column's largest |Theta_0| where Theta_0 is zero."""
+        a = np.abs(self.theta0)
+        colmax = np.max(a[: self.n + self.m], axis=0, keepdims=True)
+        return np.where(a > 1e-9 * colmax, a, colmax)
+
+    # -- Controller protocol ------------------------------------------------------------------------
+
+    def reset(self, t: float, x: np.ndarray) -> None:
+        """Start at scenario time *t*: parameters to their initial values (§4.2), filters at rest,
+        the reference model at rest or at the plant's output derivatives."""
+        self.theta = self.theta0.copy()
+        self.psi = self.psi0.copy()
+        self.lambdas = [v.copy() for v in self.lambda0]
+        for flt in (self.zeta_filter, self.phi_filter, *self.ebar_filters):
+            flt.reset()
+        x_dev = self._deviation(np.asarray(x, dtype=float), None)
+        for i, (rm, l) in enumerate(zip(self.ref_models, self.degrees)):
+            if self.config.reference_model_init == "plant":
+                c = self.plant.C[i]
+                w0 = np.array([[c @ np.linalg.matrix_power(self.plant.A, j) @ x_dev] for j in range(l)])
+                rm.reset(w0)
+            else:
+                rm.reset()
+        self._u_prev_dev: np.ndarray | None = None
+        self._alarm_latched = False
+        self.t0 = float(t)
+
+    def _deviation(self, x: np.ndarray, psi_ref: float | None) -> np.ndarray:
+        x_dev = x - self.plant.x_hat
+        if self.psi_index is not None:
+            ref = self.plant.x_hat[self.psi_index] if psi_ref is None else psi_ref
+            psi = ref + wrap_angle(x[self.psi_index] - ref)
+            x_dev[self.psi_index] = psi - self.plant.x_hat[self.psi_index]
+        return x_dev
+
+    def reference(self, ref: ReferenceSample) -> np.ndarray:
+        """r = xi_m(s)[y_d - y_hat] (eq. 24) in deviation coordinates."""
+        derivs = np.array(ref.derivs, dtype=float)
+        derivs[:, 0] = derivs[:, 0] - self.y_hat
+        return reference_input(self.design.xi_m, self.degrees, derivs)
+
+    def step(self, t: float, x: np.ndarray, ref: ReferenceSample) -> ControlOutput:
+        """One period: signals of eq. 35-41 at t, update of eq. 42-44 over the last period, input u."""
+        cfg = self.config
+        x = np.asarray(x, dtype=float)
+        psi_ref = None
+        if self.psi_output is not None:
+            psi_ref = float(ref.derivs[self.psi_output, 0])
+        x_dev = self._deviation(x, psi_ref)
+        r = self.reference(ref)
+        omega = np.concatenate([x_dev, r, [1.0]]) if cfg.bias else np.concatenate([x_dev, r])
+        y_dev = self.plant.C @ x_dev
+        y_m = np.array([rm.step(r[i : i + 1])[0, 0] for i, rm in enumerate(self.ref_models)])
+        e = y_dev - y_m
+        diag: dict[str, float] = {}
+        if cfg.adapt:
+            diag = self._adapt(omega, e)
+        u_dev = self.theta.T @ omega
+        if not np.all(np.isfinite(u_dev)):
+            u_dev = np.nan_to_num(u_dev, nan=0.0, posinf=0.0, neginf=0.0)
+            diag["alarm"] = 1.0
+        self._u_prev_dev = u_dev
+        diag.setdefault("theta_dev_norm", float(np.linalg.norm(self.theta - self.theta0)))
+        diag.setdefault("alarm", 0.0)
+        return ControlOutput(u=self.plant.u_hat + u_dev, y=y_dev + self.y_hat, y_m=y_m + self.y_hat, e=e, r=r,
+                             diagnostics=diag)
+
+    # -- adaptive law -------------------------------------------------------------------------------
+
+    def _adapt(self, omega: np.ndarray, e: np.ndarray) -> dict[str, float]:
+        cfg = self.config
+        h = self.period_s
+        m = self.m
+        zeta = self.zeta_filter.step(omega)[0]
+        if self._u_prev_dev is None:
+            phi = np.zeros(m)
+        else:
+            phi = self.phi_filter.advance(self._u_prev_dev)[0]
+        rho = self.theta.T @ zeta - phi
+        e_bar = np.array([flt.step(e[i : i + 1])[0, 0] for i, flt in enumerate(self.ebar_filters)])
+        etas = [e_bar[:i] for i in range(m)]
+        lam_eta = np.array([self.lambdas[i] @ etas[i] for i in range(m)])
+        eps = lam_eta + e_bar + self.psi @ rho
+        m2 = 1.0 + zeta @ zeta + rho @ rho + sum(float(v @ v) for v in etas)
+        eps_over_m = float(np.linalg.norm(eps) / np.sqrt(m2))
+        adapting = eps_over_m > cfg.robust.dead_zone
+        if adapting:
+            gt, gp, gl = cfg.theta_gain, cfg.psi_gain, cfg.lambda_gain
+            Dt = self.factors.D_theta
+            if cfg.integrator == "exact":
+                G = np.array([zeta @ (self.mask[:, j] * zeta) for j in range(m)])
+                K = gt * self.psi @ np.diag(G) @ Dt + gp * float(rho @ rho) * np.eye(m)
+                K += gl * np.diag([float(v @ v) for v in etas])
+                eps_int = integral_of_decay(K / m2, h) @ eps
+            else:
+                eps_int = h * eps
+            if np.all(np.isfinite(eps_int)):
+                self.theta -= gt * self.mask * np.outer(zeta, Dt @ eps_int) / m2
+                self.psi -= gp * np.outer(eps_int, rho) / m2
+                for i in range(1, m):
+                    self.lambdas[i] = self.lambdas[i] - gl * eps_int[i] * etas[i] / m2
+        self._robustify(h)
+        dev = float(np.linalg.norm(self.theta - self.theta0))
+        alarm = dev > cfg.alarm_theta_rel * float(np.linalg.norm(self.theta0)) or not np.isfinite(dev)
+        self._alarm_latched = self._alarm_latched or alarm
+        return {
+            "theta_dev_norm": dev,
+            "eps_over_m": eps_over_m,
+            "m2": float(m2),
+            "alarm": float(alarm or self._hit_bound),
+            "psi_norm": float(np.linalg.norm(self.psi)),
+            "lambda_norm": float(np.sqrt(sum(float(v @ v) for v in self.lambdas))),
+        }
+
+    def _robustify(self, h: float) -> None:
+        rb = self.config.robust
+        self._hit_bound = False
+        if rb.sigma > 0:
+            decay = np.exp(-rb.sigma * h)
+            self.theta = self.theta0 + decay * (self.theta - self.theta0)
+            self.psi = self.psi0 + decay * (self.psi - self.psi0)
+            self.lambdas = [l0 + decay * (lv - l0) for lv, l0 in zip(self.lambdas, self.lambda0)]
+        if rb.theta_bound_rel is not None:
+            lo = self.theta0 - rb.theta_bound_rel * self._theta_scale
+            hi = self.theta0 + rb.theta_bound_rel * self._theta_scale
+            if self.config.bias:
+                lo[-1], hi[-1] = -np.inf, np.inf
+            clipped = np.clip(self.theta, lo, hi)
+            self._hit_bound |= bool(np.any(clipped != self.theta))
+            self.theta = clipped
+        if rb.bias_bound is not None and self.config.bias:
+            b = np.asarray(rb.bias_bound, dtype=float)
+            if b.shape != (self.m,):
+                raise ConfigError(f"robust.bias_bound needs {self.m} entries (one per input), got {b.size}")
+            clipped = np.clip(self.theta[-1], -b, b)
+            self._hit_bound |= bool(np.any(clipped != self.theta[-1]))
+            self.theta[-1] = clipped
+        if rb.psi_min_rel is not None:
+            sign = np.sign(np.diag(self.psi0))
+            floor = rb.psi_min_rel * np.abs(np.diag(self.psi0))
+            dg = np.diag(self.psi) * sign
+            low = dg < floor
+            if np.any(low):
+                self._hit_bound = True
+                idx = np.where(low)[0]
+                self.psi[idx, idx] = sign[idx] * floor[idx]
+
+
+def integral_of_decay(A: np.ndarray, h: float) -> np.ndarray:
+    """int_0^h expm(-A tau) d tau (the exact integral of epsilon over one period, times eps_0^-1).
+
+    Computed as the top-right block of expm([[-A h, I h], [0, 0]]) (no inverse of A, so A may be singular).
+    """
+    m = A.shape[0]
+    M = np.zeros((2 * m, 2 * m))
+    M[:m, :m] = -A * h
+    M[:m, m:] = np.eye(m) * h
+    return scipy.linalg.expm(M)[:m, m:]
