@@ -7,7 +7,9 @@ delayed TIMESYNC replies, telemetry of a fixed known state, and optional garbage
 prints one JSON line summarising what it received from the app.
 
 Usage: python link_peer.py --connect udpout:127.0.0.1:PORT [options]; for listening URLs
-(udpin:127.0.0.1:0, tcpin:127.0.0.1:0) it first prints "PORT <n>".
+(udpin:127.0.0.1:0, tcpin:127.0.0.1:0) it first prints "PORT <n>". ``--connect fd:N`` uses an
+inherited file descriptor (a pty master). The test-side helpers ``start_peer``/``finish_peer``
+spawn it with timeouts.
 """
 
 from __future__ import annotations
@@ -58,6 +60,23 @@ def ned_to_body(v: list[float], roll: float, pitch: float, yaw: float) -> list[f
     return [sum(r[j][i] * v[j] for j in range(3)) for i in range(3)]
 
 
+class FdLink(mavutil.mavfile):
+    """mavutil connection on an inherited file descriptor (the master side of a pty pair)."""
+
+    def __init__(self, fd: int) -> None:
+        os.set_blocking(fd, False)
+        super().__init__(fd, f"fd:{fd}", source_system=1, source_component=1)
+
+    def recv(self, n: int | None = None) -> bytes:
+        try:
+            return os.read(self.fd, n or 4096)
+        except (BlockingIOError, OSError):
+            return b""
+
+    def write(self, buf: bytes) -> None:
+        os.write(self.fd, buf)
+
+
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--connect", required=True)
@@ -76,8 +95,11 @@ def main() -> int:
     ap.add_argument("--heartbeat-hz", type=float, default=10.0)
     args = ap.parse_args()
 
-    conn = mavutil.mavlink_connection(args.connect, baud=args.baud, source_system=1, source_component=1,
-                                      dialect="common")
+    if args.connect.startswith("fd:"):
+        conn = FdLink(int(args.connect[3:]))
+    else:
+        conn = mavutil.mavlink_connection(args.connect, baud=args.baud, source_system=1, source_component=1,
+                                          dialect="common")
     if args.connect.startswith(("udpin:", "tcpin:")):
         sock = getattr(conn, "listen", None) or conn.port
         print(f"PORT {sock.getsockname()[1]}", flush=True)
@@ -198,3 +220,43 @@ def main() -> int:
 
 if __name__ == "__main__":
     sys.exit(main())
+
+
+# ---------------------------------------------------------------- test-side helpers
+PEER = os.path.abspath(__file__)
+
+
+async def start_peer(connect: str, *args: str, duration: float = 3.0, pass_fds: tuple = ()):
+    """Spawn the peer; returns (process, port it listens on or 0)."""
+    import asyncio
+
+    proc = await asyncio.create_subprocess_exec(
+        sys.executable, PEER, "--connect", connect, "--duration", str(duration), *args,
+        stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.PIPE, pass_fds=pass_fds)
+    try:
+        line = await asyncio.wait_for(proc.stdout.readline(), 15)
+    except BaseException:
+        proc.kill()
+        await proc.wait()
+        raise
+    if not line.startswith(b"PORT "):
+        proc.kill()
+        err = await proc.stderr.read()
+        raise RuntimeError(f"peer failed to start: {line!r} {err.decode()[-2000:]}")
+    return proc, int(line.split()[1])
+
+
+async def finish_peer(proc, timeout: float = 20.0) -> dict:
+    """Wait for the peer to exit (killing it after ``timeout``) and return its JSON summary."""
+    import asyncio
+
+    try:
+        out, err = await asyncio.wait_for(proc.communicate(), timeout)
+    except BaseException:
+        if proc.returncode is None:
+            proc.kill()
+            await proc.wait()
+        raise
+    if proc.returncode != 0:
+        raise RuntimeError(f"peer exited {proc.returncode}: {err.decode()[-2000:]}")
+    return json.loads(out.decode().strip().splitlines()[-1])

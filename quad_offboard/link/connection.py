@@ -57,6 +57,7 @@ class LinkStats:
     tx_by_type: dict[str, int] = field(default_factory=lambda: defaultdict(int))
     sources: dict[tuple[int, int], SourceStats] = field(default_factory=dict)
     _arrivals: dict[str, deque] = field(default_factory=lambda: defaultdict(deque), repr=False)
+    _first_seen: dict[str, float] = field(default_factory=dict, repr=False)
     transport: Transport | None = field(default=None, repr=False)
 
     @property
@@ -78,6 +79,7 @@ class LinkStats:
         self.rx_messages += 1
         self.rx_by_type[mtype] += 1
         arrivals = self._arrivals[mtype]
+        self._first_seen.setdefault(mtype, now)
         arrivals.append(now)
         while arrivals and now - arrivals[0] > RATE_WINDOW_S:
             arrivals.popleft()
@@ -92,14 +94,19 @@ class LinkStats:
         src.received += 1
 
     def rates_hz(self, now: float | None = None) -> dict[str, float]:
-        """Receive rate per message type over the last 2 s."""
+        """Receive rate per message type over the last 2 s (or since the type was first seen)."""
         now = time.monotonic() if now is None else now
         rates = {}
         for mtype, arrivals in self._arrivals.items():
             while arrivals and now - arrivals[0] > RATE_WINDOW_S:
                 arrivals.popleft()
-            if arrivals:
-                rates[mtype] = len(arrivals) / RATE_WINDOW_S
+            if not arrivals:
+                continue
+            span = min(RATE_WINDOW_S, now - self._first_seen[mtype])
+            if span >= 0.5:
+                rates[mtype] = len(arrivals) / span
+            elif len(arrivals) > 1 and arrivals[-1] > arrivals[0]:
+                rates[mtype] = (len(arrivals) - 1) / (arrivals[-1] - arrivals[0])
         return rates
 
 

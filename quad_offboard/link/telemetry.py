@@ -1,0 +1,255 @@
+"""``TelemetryState``: the paper's state vector x_p assembled from MAVLink telemetry.
+
+x_p = [x y z phi theta psi xd yd zd phid thetad psid] (``quad_offboard.vehicle.STATE_NAMES``):
+position and NED velocity from LOCAL_POSITION_NED or ODOMETRY, ZYX Euler angles from ATTITUDE,
+ATTITUDE_QUATERNION or ODOMETRY. Telemetry carries body rates p, q, r; the Euler-angle rates of
+x_p come from ``quad_offboard.vehicle.body_rates_to_euler_rates``. Every source's age is kept in
+local monotonic time and in the vehicle's time_boot_ms.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import math
+import time
+from collections import Counter
+from dataclasses import dataclass
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink
+from scipy.spatial.transform import Rotation
+
+from quad_offboard.link.connection import MavlinkConnection, Message
+from quad_offboard.link.session import AutopilotSession
+from quad_offboard.vehicle import body_rates_to_euler_rates, rotation_matrix
+
+log = logging.getLogger(__name__)
+
+POSITION_SOURCES = ("LOCAL_POSITION_NED", "ODOMETRY")
+ATTITUDE_SOURCES = ("ATTITUDE", "ATTITUDE_QUATERNION", "ODOMETRY")
+#: ODOMETRY frames PX4 documents: pose in LOCAL_NED (or LOCAL_FRD), twist in BODY_FRD (or LOCAL_NED).
+ODOMETRY_POSE_FRAMES = (mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_LOCAL_FRD)
+ODOMETRY_TWIST_FRAMES = (mavlink.MAV_FRAME_BODY_FRD, mavlink.MAV_FRAME_LOCAL_NED)
+LANDED_STATES = {
+    mavlink.MAV_LANDED_STATE_UNDEFINED: "undefined",
+    mavlink.MAV_LANDED_STATE_ON_GROUND: "on_ground",
+    mavlink.MAV_LANDED_STATE_IN_AIR: "in_air",
+    mavlink.MAV_LANDED_STATE_TAKEOFF: "takeoff",
+    mavlink.MAV_LANDED_STATE_LANDING: "landing",
+}
+
+
+@dataclass(frozen=True)
+class SourceAge:
+    """Age of a telemetry source: local monotonic seconds, and vehicle seconds (time_boot_ms)."""
+
+    local_s: float
+    vehicle_s: float
+
+
+@dataclass(frozen=True)
+class TelemetrySample:
+    """A state estimate: x_p (12,), the body rates it came with, and its time stamps."""
+
+    x_p: np.ndarray
+    body_rates: np.ndarray
+    time_boot_ms: int
+    position_time_boot_ms: int
+    attitude_time_boot_ms: int
+    time_local: float
+
+    @property
+    def complete_tick(self) -> bool:
+        """Position and attitude carry the same vehicle time stamp."""
+        return self.position_time_boot_ms == self.attitude_time_boot_ms
+
+
+@dataclass(frozen=True)
+class _Position:
+    time_boot_ms: int
+    time_local: float
+    source: str
+    pos: np.ndarray
+    vel: np.ndarray
+
+
+@dataclass(frozen=True)
+class _Attitude:
+    time_boot_ms: int
+    time_local: float
+    source: str
+    euler: np.ndarray  # phi, theta, psi
+    body_rates: np.ndarray  # p, q, r
+
+
+def quaternion_to_euler(q_wxyz: np.ndarray | list[float]) -> np.ndarray:
+    """MAVLink quaternion [w, x, y, z] -> ZYX Euler [phi, theta, psi] (scipy's conversion)."""
+    w, x, y, z = (float(v) for v in q_wxyz)
+    yaw, pitch, roll = Rotation.from_quat([x, y, z, w]).as_euler("ZYX")
+    return np.array([roll, pitch, yaw])
+
+
+class TelemetryState:
+    """Listens to the target's messages and keeps x_p, source ages and the landed state."""
+
+    def __init__(self, source: AutopilotSession | MavlinkConnection,
+                 source_id: tuple[int, int] | None = None) -> None:
+        if isinstance(source, AutopilotSession):
+            self._remove = source.add_listener(self.handle)
+        else:
+            def filtered(msg: Message) -> None:
+                if source_id is None or (msg.get_srcSystem(), msg.get_srcComponent()) == tuple(source_id):
+                    self.handle(msg)
+
+            self._remove = source.add_listener(filtered)
+        self._position: _Position | None = None
+        self._attitude: _Attitude | None = None
+        self._stamps: dict[str, tuple[int, float]] = {}
+        self.vehicle_time_ms: int | None = None
+        self.landed_state = "undefined"
+        self.counts: Counter = Counter()
+        self.rejected: Counter = Counter()
+        self._warned: set = set()
+        self.last_tick: TelemetrySample | None = None
+        self.ticks = 0
+        self._tick_waiters: list[tuple[int | None, asyncio.Future]] = []
+
+    def close(self) -> None:
+        """Stop listening."""
+        self._remove()
+
+    # -------------------------------------------------------------- intake
+    def handle(self, msg: Message, now: float | None = None) -> None:
+        """Take one message (called by the session for every message of the target)."""
+        mtype = msg.get_type()
+        now = time.monotonic() if now is None else now
+        if mtype == "LOCAL_POSITION_NED":
+            tb = int(msg.time_boot_ms)
+            self._position = _Position(tb, now, mtype, np.array([msg.x, msg.y, msg.z], float),
+                                       np.array([msg.vx, msg.vy, msg.vz], float))
+        elif mtype == "ATTITUDE":
+            tb = int(msg.time_boot_ms)
+            self._attitude = _Attitude(tb, now, mtype, np.array([msg.roll, msg.pitch, msg.yaw], float),
+                                       np.array([msg.rollspeed, msg.pitchspeed, msg.yawspeed], float))
+        elif mtype == "ATTITUDE_QUATERNION":
+            tb = int(msg.time_boot_ms)
+            self._attitude = _Attitude(tb, now, mtype, quaternion_to_euler([msg.q1, msg.q2, msg.q3, msg.q4]),
+                                       np.array([msg.rollspeed, msg.pitchspeed, msg.yawspeed], float))
+        elif mtype == "ODOMETRY":
+            if not self._take_odometry(msg, now):
+                return
+            tb = int(msg.time_usec // 1000)
+        elif mtype == "EXTENDED_SYS_STATE":
+            self.landed_state = LANDED_STATES.get(msg.landed_state, "undefined")
+            self.counts[mtype] += 1
+            self._stamps[mtype] = (self.vehicle_time_ms or 0, now)
+            return
+        else:
+            return
+        self.counts[mtype] += 1
+        self._stamps[mtype] = (tb, now)
+        if self.vehicle_time_ms is not None and tb < self.vehicle_time_ms - 1000:
+            log.warning("vehicle time went back from %d to %d ms: autopilot rebooted?",
+                        self.vehicle_time_ms, tb)
+            self.vehicle_time_ms = tb
+            self.last_tick = None
+        self.vehicle_time_ms = tb if self.vehicle_time_ms is None else max(self.vehicle_time_ms, tb)
+        self._check_tick(now)
+
+    def _take_odometry(self, msg: Message, now: float) -> bool:
+        frames = (int(msg.frame_id), int(msg.child_frame_id))
+        if frames[0] not in ODOMETRY_POSE_FRAMES or frames[1] not in ODOMETRY_TWIST_FRAMES:
+            self.rejected[frames] += 1
+            if frames not in self._warned:
+                self._warned.add(frames)
+                log.warning("ODOMETRY with frame_id %d / child_frame_id %d ignored: expected pose in "
+                            "MAV_FRAME_LOCAL_NED and twist in MAV_FRAME_BODY_FRD or LOCAL_NED", *frames)
+            return False
+        tb = int(msg.time_usec // 1000)
+        euler = quaternion_to_euler(msg.q)
+        vel = np.array([msg.vx, msg.vy, msg.vz], float)
+        if frames[1] == mavlink.MAV_FRAME_BODY_FRD:
+            vel = rotation_matrix(*euler) @ vel  # eq. 1: body -> inertial
+        self._position = _Position(tb, now, "ODOMETRY", np.array([msg.x, msg.y, msg.z], float), vel)
+        self._attitude = _Attitude(tb, now, "ODOMETRY", euler,
+                                   np.array([msg.rollspeed, msg.pitchspeed, msg.yawspeed], float))
+        return True
+
+    def _check_tick(self, now: float) -> None:
+        pos, att = self._position, self._attitude
+        if pos is None or att is None or pos.time_boot_ms != att.time_boot_ms:
+            return
+        if self.last_tick is not None and pos.time_boot_ms <= self.last_tick.time_boot_ms:
+            return
+        sample = self.sample()
+        assert sample is not None
+        self.last_tick = sample
+        self.ticks += 1
+        for after, fut in list(self._tick_waiters):
+            if not fut.done() and (after is None or sample.time_boot_ms > after):
+                fut.set_result(sample)
+
+    # ------------------------------------------------------------- queries
+    def sample(self) -> TelemetrySample | None:
+        """The newest estimate, or None until both a position and an attitude have arrived."""
+        pos, att = self._position, self._attitude
+        if pos is None or att is None:
+            return None
+        phi, theta, _ = att.euler
+        euler_rates = body_rates_to_euler_rates(phi, theta, att.body_rates)
+        x_p = np.concatenate([pos.pos, att.euler, pos.vel, euler_rates])
+        return TelemetrySample(x_p, att.body_rates.copy(), max(pos.time_boot_ms, att.time_boot_ms),
+                               pos.time_boot_ms, att.time_boot_ms, max(pos.time_local, att.time_local))
+
+    @property
+    def x_p(self) -> np.ndarray | None:
+        s = self.sample()
+        return None if s is None else s.x_p
+
+    @property
+    def position_source(self) -> str | None:
+        return self._position.source if self._position else None
+
+    @property
+    def attitude_source(self) -> str | None:
+        return self._attitude.source if self._attitude else None
+
+    def ages(self, now: float | None = None) -> dict[str, SourceAge]:
+        """Age of every source seen, in local monotonic seconds and in vehicle seconds."""
+        now = time.monotonic() if now is None else now
+        vt = self.vehicle_time_ms or 0
+        return {name: SourceAge(now - local, (vt - tb) / 1e3) for name, (tb, local) in self._stamps.items()}
+
+    def fresh(self, max_age: float = 0.3, now: float | None = None) -> bool:
+        """True if position and attitude exist and both are younger than ``max_age`` seconds, in local
+        time and in vehicle time."""
+        pos, att = self._position, self._attitude
+        if pos is None or att is None:
+            return False
+        now = time.monotonic() if now is None else now
+        vt = self.vehicle_time_ms or 0
+        return all(now - s.time_local <= max_age and (vt - s.time_boot_ms) / 1e3 <= max_age
+                   for s in (pos, att))
+
+    def age(self, now: float | None = None) -> float:
+        """Local age (s) of the older of position and attitude (inf if either is missing)."""
+        pos, att = self._position, self._attitude
+        if pos is None or att is None:
+            return math.inf
+        now = time.monotonic() if now is None else now
+        return now - min(pos.time_local, att.time_local)
+
+    async def next_tick(self, timeout: float | None = None, after_ms: int | None = None) -> TelemetrySample:
+        """The next complete telemetry tick (position and attitude with the same time_boot_ms).
+
+        With ``after_ms``: the first complete tick with time_boot_ms > after_ms, returned at once if it
+        has already arrived (the lockstep client waits for "tick k"). ``TimeoutError`` otherwise."""
+        if after_ms is not None and self.last_tick is not None and self.last_tick.time_boot_ms > after_ms:
+            return self.last_tick
+        entry = (after_ms, asyncio.get_running_loop().create_future())
+        self._tick_waiters.append(entry)
+        try:
+            return await asyncio.wait_for(entry[1], timeout)
+        finally:
+            self._tick_waiters.remove(entry)

@@ -1,0 +1,301 @@
+"""Link layer over real datagrams/streams between real processes (tests/link_peer.py, pymavlink)."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import os
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from link_peer import finish_peer, start_peer
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import common as mavlink
+
+from quad_offboard.link import (
+    AutopilotSession,
+    CommandTimeout,
+    LinkError,
+    LinkUrlError,
+    MavlinkConnection,
+    parse_url,
+)
+
+
+def run(coro, timeout: float = 30.0):
+    return asyncio.run(asyncio.wait_for(coro, timeout))
+
+
+@contextlib.asynccontextmanager
+async def peer(connect: str, *args: str, duration: float = 3.0, pass_fds: tuple = ()):
+    proc, port = await start_peer(connect, *args, duration=duration, pass_fds=pass_fds)
+    try:
+        yield proc, port
+    finally:
+        if proc.returncode is None:
+            with contextlib.suppress(ProcessLookupError):
+                proc.kill()
+            await proc.wait()
+
+
+def free_tcp_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+# ------------------------------------------------------------------------------- URLs
+@pytest.mark.parametrize(("url", "fragment"), [
+    ("udpin://:14540", "give a host, e.g. udpin://0.0.0.0:14540"),
+    ("udpout://127.0.0.1", "give host and port"),
+    ("udpout://127.0.0.1:abc", "'abc' is not a number"),
+    ("udpout://127.0.0.1:70000", "out of range"),
+    ("tcp://127.0.0.1:0", "out of range 1..65535"),
+    ("udp://127.0.0.1:14540", "did you mean udpin://127.0.0.1:14540"),
+    ("serial:///dev/ttyACM0", "give a device and a baud rate"),
+    ("serial:///dev/ttyACM0:12345", "unsupported baud rate 12345"),
+    ("serial://ttyACM0:57600", "absolute path"),
+    ("127.0.0.1:14540", "not a connection URL"),
+])
+def test_bad_urls_are_explained(url: str, fragment: str) -> None:
+    with pytest.raises(LinkUrlError) as err:
+        parse_url(url)
+    assert fragment in str(err.value)
+    assert str(err.value).startswith(url) or "not a connection URL" in str(err.value)
+
+
+def test_good_urls() -> None:
+    u = parse_url("udpin://0.0.0.0:14540")
+    assert (u.scheme, u.host, u.port) == ("udpin", "0.0.0.0", 14540)
+    u = parse_url("serial:///dev/ttyUSB0:921600")
+    assert (u.scheme, u.device, u.baud) == ("serial", "/dev/ttyUSB0", 921600)
+    u = parse_url("tcp://[::1]:5760")
+    assert (u.host, u.port) == ("::1", 5760)
+
+
+def test_tcp_refused_is_a_clear_error() -> None:
+    port = free_tcp_port()
+
+    async def main() -> None:
+        with pytest.raises(LinkError, match=r"cannot connect to 127\.0\.0\.1:\d+ within 0\.6 s"):
+            async with MavlinkConnection.open(f"tcp://127.0.0.1:{port}", connect_timeout=0.6):
+                pass
+
+    run(main())
+
+
+def test_udpin_port_in_use_is_a_clear_error() -> None:
+    async def main() -> None:
+        async with MavlinkConnection.open("udpin://127.0.0.1:0") as first:
+            port = first.local_address[1]
+            with pytest.raises(LinkError, match="another program using that port"):
+                async with MavlinkConnection.open(f"udpin://127.0.0.1:{port}"):
+                    pass
+
+    run(main())
+
+
+# ------------------------------------------------------------------------- round trips
+async def _round_trip(conn: MavlinkConnection, proc) -> dict:
+    """Session against the peer: discovery, our heartbeats seen, a command acknowledged."""
+    async with AutopilotSession(conn, heartbeat_hz=10.0, timesync_hz=0) as session:
+        info = await session.wait_autopilot(timeout=10.0)
+        assert (info.system, info.component, info.flavour) == (1, 1, "px4")
+        result = await session.command_long(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+        assert result == mavlink.MAV_RESULT_ACCEPTED
+        hb = await session.wait_for(lambda h: h.armed, timeout=3.0)
+        assert hb.armed and hb.mode == "POSCTL" and hb.system_status_name == "ACTIVE"
+        assert session.heartbeat_age() < 1.0
+    summary = await finish_peer(proc)
+    ours = summary["heartbeats"][0]
+    assert (ours["type"], ours["autopilot"], ours["sysid"], ours["compid"]) == (
+        mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID, 1, 191)
+    assert conn.stats.rx_by_type["HEARTBEAT"] >= 3
+    assert conn.stats.tx_by_type["COMMAND_LONG"] == 1
+    return summary
+
+
+def test_udpin_round_trip() -> None:
+    async def main() -> None:
+        async with MavlinkConnection.open("udpin://127.0.0.1:0") as conn:
+            async with peer(f"udpout:127.0.0.1:{conn.local_address[1]}", duration=2.0) as (proc, _):
+                await _round_trip(conn, proc)
+
+    run(main())
+
+
+def test_udpout_round_trip() -> None:
+    async def main() -> None:
+        async with peer("udpin:127.0.0.1:0", duration=2.0) as (proc, port):
+            async with MavlinkConnection.open(f"udpout://127.0.0.1:{port}") as conn:
+                await _round_trip(conn, proc)
+
+    run(main())
+
+
+def test_tcp_round_trip() -> None:
+    async def main() -> None:
+        async with peer("tcpin:127.0.0.1:0", duration=2.0) as (proc, port):
+            async with MavlinkConnection.open(f"tcp://127.0.0.1:{port}") as conn:
+                await _round_trip(conn, proc)
+
+    run(main())
+
+
+def test_serial_over_pty_round_trip() -> None:
+    master, slave = os.openpty()
+    device = os.ttyname(slave)
+
+    async def main() -> None:
+        async with peer(f"fd:{master}", duration=2.0, pass_fds=(master,)) as (proc, _):
+            async with MavlinkConnection.open(f"serial://{device}:115200") as conn:
+                await _round_trip(conn, proc)
+
+    try:
+        run(main())
+    finally:
+        os.close(master)
+        os.close(slave)
+
+
+# --------------------------------------------------------------------- session behaviour
+def test_discovery_ignores_other_components_and_systems() -> None:
+    async def main() -> None:
+        async with MavlinkConnection.open("udpin://127.0.0.1:0") as conn:
+            async with peer(f"udpout:127.0.0.1:{conn.local_address[1]}", "--distractors",
+                            duration=1.5) as (proc, _):
+                async with AutopilotSession(conn, timesync_hz=0) as session:
+                    info = await session.wait_autopilot(timeout=10.0)
+                    await asyncio.sleep(0.5)
+                    # the camera (1/100) heartbeats first, sysid 2 is another autopilot in LOITER armed
+                    assert (info.system, info.component) == (1, 1)
+                    assert session.heartbeat.mode == "POSCTL" and not session.heartbeat.armed
+                    assert session.ignored.get((1, 100), 0) >= 3
+                    assert session.ignored.get((2, 1), 0) >= 6  # heartbeats and attitude
+                await finish_peer(proc)
+
+    run(main())
+
+
+def test_command_retries_and_ack_matching() -> None:
+    async def main() -> None:
+        async with MavlinkConnection.open("udpin://127.0.0.1:0") as conn:
+            async with peer(f"udpout:127.0.0.1:{conn.local_address[1]}", "--drop-first", "2",
+                            "--no-ack", str(mavlink.MAV_CMD_DO_REPOSITION), duration=3.5) as (proc, _):
+                async with AutopilotSession(conn, timesync_hz=0) as session:
+                    await session.wait_autopilot(timeout=10.0)
+                    # first two tries dropped; decoy DENIED from compid 100 and FAILED for cmd+1 ignored
+                    result = await session.command_long(mavlink.MAV_CMD_DO_SET_MODE, 1, 6, 0, timeout=0.3)
+                    assert result == mavlink.MAV_RESULT_ACCEPTED
+                    await session.wait_for(lambda h: h.mode == "OFFBOARD", timeout=2.0)
+                    with pytest.raises(CommandTimeout, match="DO_REPOSITION .* after 4 tries"):
+                        await session.command_long(mavlink.MAV_CMD_DO_REPOSITION, timeout=0.2)
+                    with conn.messages({"AUTOPILOT_VERSION"}) as versions:
+                        result = await session.request_message(mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
+                                                               timeout=0.3)
+                        assert result == mavlink.MAV_RESULT_ACCEPTED
+                        version = await asyncio.wait_for(anext(versions), 2.0)
+                    assert version.uid == 42
+                    assert await session.command_long(mavlink.MAV_CMD_NAV_TAKEOFF, timeout=0.3) == \
+                        mavlink.MAV_RESULT_UNSUPPORTED
+                summary = await finish_peer(proc)
+        mode_tries = [c for c in summary["commands"] if c["command"] == mavlink.MAV_CMD_DO_SET_MODE]
+        assert [c["confirmation"] for c in mode_tries] == [0, 1, 2]
+        assert mode_tries[0]["params"] == [1.0, 6.0, 0.0] and mode_tries[0]["target"] == [1, 1]
+        repo = [c for c in summary["commands"] if c["command"] == mavlink.MAV_CMD_DO_REPOSITION]
+        assert [c["confirmation"] for c in repo] == [0, 1, 2, 3]
+
+    run(main())
+
+
+def test_timesync_latency_measured() -> None:
+    async def main() -> None:
+        async with MavlinkConnection.open("udpin://127.0.0.1:0") as conn:
+            async with peer(f"udpout:127.0.0.1:{conn.local_address[1]}", "--timesync-delay", "0.04",
+                            duration=2.5) as (proc, _):
+                async with AutopilotSession(conn, timesync_hz=10.0) as session:
+                    await session.wait_autopilot(timeout=10.0)
+                    await asyncio.sleep(1.2)
+                    lat = session.latency
+                await finish_peer(proc)
+        assert lat.count >= 5
+        assert 40.0 <= lat.rtt_ms_p50 < 200.0  # the peer holds each reply 40 ms
+        assert lat.rtt_ms_p99 >= lat.rtt_ms_p50
+        assert lat.latency_ms_p50 == pytest.approx(lat.rtt_ms_p50 / 2)
+
+    run(main())
+
+
+def test_malformed_bytes_are_counted_not_fatal() -> None:
+    async def main() -> None:
+        async with MavlinkConnection.open("udpin://127.0.0.1:0") as conn:
+            async with peer(f"udpout:127.0.0.1:{conn.local_address[1]}", "--garbage", "--telemetry", "local",
+                            duration=1.5) as (proc, _):
+                await finish_peer(proc)
+        assert conn.stats.parse_errors >= 5
+        assert conn.stats.rx_by_type["ATTITUDE"] >= 40
+        assert conn.stats.rx_by_type["HEARTBEAT"] >= 10
+        assert conn.stats.loss_fraction == 0.0
+
+    run(main())
+
+
+def test_messages_iterator_and_rates() -> None:
+    async def main() -> None:
+        async with MavlinkConnection.open("udpin://127.0.0.1:0") as conn:
+            got = []
+            with conn.messages({"ATTITUDE"}) as sub:
+                async with peer(f"udpout:127.0.0.1:{conn.local_address[1]}", "--telemetry", "local",
+                                duration=1.5) as (proc, _):
+                    async for msg in sub:
+                        got.append(msg)
+                        if len(got) == 30:
+                            break
+                    rates = conn.stats.rates_hz()
+                    await finish_peer(proc)
+        assert {m.get_type() for m in got} == {"ATTITUDE"}
+        assert 35.0 <= rates["ATTITUDE"] <= 65.0  # the peer sends at 50 Hz
+        assert conn.stats.sources[(1, 1)].received > 60
+
+    run(main())
+
+
+# ----------------------------------------------------------------------------------- tlog
+def test_tlog_readable_by_pymavlink_and_mavlogdump(tmp_path: Path) -> None:
+    tlog = tmp_path / "logs" / "flight.tlog"
+
+    async def main() -> MavlinkConnection:
+        async with MavlinkConnection.open("udpin://127.0.0.1:0", tlog_path=tlog) as conn:
+            async with peer(f"udpout:127.0.0.1:{conn.local_address[1]}", "--telemetry", "local",
+                            duration=1.5) as (proc, _):
+                async with AutopilotSession(conn, heartbeat_hz=5.0, timesync_hz=0) as session:
+                    await session.wait_autopilot(timeout=10.0)
+                    await asyncio.sleep(0.5)
+                    assert tlog.stat().st_size > 0  # flushed while running, not only on close
+                await finish_peer(proc)
+        return conn
+
+    conn = run(main())
+    log = mavutil.mavlink_connection(str(tlog))
+    counts: dict[tuple[str, int], int] = {}
+    total = 0
+    while (msg := log.recv_match()) is not None:
+        if msg.get_type() == "BAD_DATA":
+            continue
+        total += 1
+        key = (msg.get_type(), msg.get_srcComponent())
+        counts[key] = counts.get(key, 0) + 1
+    assert total == conn.stats.rx_messages + conn.stats.tx_messages
+    assert counts[("HEARTBEAT", 191)] == conn.stats.tx_by_type["HEARTBEAT"] >= 2
+    assert counts[("ATTITUDE", 1)] == conn.stats.rx_by_type["ATTITUDE"]
+
+    dump = Path(sys.executable).with_name("mavlogdump.py")
+    out = subprocess.run([sys.executable, str(dump), "--types", "HEARTBEAT", str(tlog)],
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    lines = [ln for ln in out.stdout.splitlines() if "HEARTBEAT" in ln]
+    assert len(lines) == counts[("HEARTBEAT", 191)] + counts[("HEARTBEAT", 1)]
+    assert any("'type' : 18" in ln or "type : 18" in ln for ln in lines)
