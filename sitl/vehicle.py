@@ -249,11 +249,11 @@ class TruthVehicle:
 
     # --- stepping -------------------------------------------------------------------------------------
 
-    def disturbance(self) -> Disturbance:
-        """The scripted events acting now (none before :meth:`start_events`)."""
+    def disturbance(self, t: float | None = None) -> Disturbance:
+        """The scripted events acting at sim time *t* (default now; none before :meth:`start_events`)."""
         if self.events_t0 is None or not self.events:
             return self._no_disturbance
-        return disturbance_at(self.events, self.t - self.events_t0)
+        return disturbance_at(self.events, (self.t if t is None else t) - self.events_t0)
 
     def _params_for(self, mass_factor: float) -> VehicleParams:
         p = self._mass_cache.get(mass_factor)
@@ -295,9 +295,12 @@ class TruthVehicle:
         w_cmd = inverse_motor_map(u_cmd, self.params, saturate=True)
         tau = self.config.motor_tau_s
         alpha = 1.0 - math.exp(-h / tau) if tau > 0 else 1.0
-        for _ in range(n):
+        t_start = self.t
+        for i in range(n):
             self.rotor_speeds = self.rotor_speeds + alpha * (w_cmd - self.rotor_speeds)
-            dist = self.disturbance()
+            # events are sampled at the middle of the sub-step, so an event time that falls on a
+            # sub-step boundary is not moved by a rounding error in t
+            dist = self.disturbance(t_start + (i + 0.5) * h)
             p = self._params_for(dist.mass_factor)
             u = motor_map(self.rotor_speeds * np.sqrt(dist.motor_efficiency), p)
             omega_r = net_rotor_speed(self.rotor_speeds)
@@ -307,7 +310,7 @@ class TruthVehicle:
                 self._integrate(h, u, p, omega_r, dist, wind)
             else:
                 self._accel_ned = np.zeros(3)
-            self.t += h
+            self.t = t_start + (i + 1) * h
             self.steps += 1
         self._record()
 
@@ -400,8 +403,8 @@ class TruthVehicle:
 
     def _record(self) -> None:
         self._samples.append(self._noisy(self.truth()))
-        horizon = self.config.latency_s + 1e-9
-        while len(self._samples) > 1 and self._samples[1].time_s <= self.t - horizon:
+        cutoff = self.t - self.config.latency_s + 1e-9
+        while len(self._samples) > 1 and self._samples[1].time_s <= cutoff:
             self._samples.popleft()
 
     def measurement(self) -> Measurement:
