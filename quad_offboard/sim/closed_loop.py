@@ -1,0 +1,203 @@
+"""In-process closed-loop simulation (issue 2, item 6): the nonlinear eq. 5 truth integrated by fixed-step
+RK4 (default 1 kHz) under a sampled-data controller (default 250 Hz, zero-order hold).
+
+The controller is any object of the :class:`quad_offboard.control.base.Controller` protocol -- the same
+object the MAVLink service steps. The truth is the vehicle of the scenario with m and J scaled
+(``truth.mass_scale``, ``truth.inertia_scale``); scripted events come from
+:func:`quad_offboard.scenario.disturbance_at`. The commanded input goes through the motor map as on a
+vehicle: u -> rotor speeds (:func:`inverse_motor_map`, saturating at the rotor limits) -> per-rotor
+thrust scaled by the motor efficiencies -> :func:`motor_map` back to [F_z, M_x, M_y, M_z], with the
+net rotor speed Omega_r of the gyroscopic term from the same rotor speeds. For the rate plant the
+commanded body rates pass through the PX4-like :class:`quad_offboard.sim.rate_loop.RateLoop` first.
+
+A run that goes non-finite, leaves a 100 m box or tilts beyond 80 deg stops with ``diverged`` set.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+
+from quad_offboard.control.base import Controller, ControlOutput
+from quad_offboard.logs.controller_log import TIMING_FIELDS, ControllerLogWriter, FlightRecord
+from quad_offboard.metrics import metric_spec
+from quad_offboard.scenario import Scenario, disturbance_at
+from quad_offboard.sim.rate_loop import RateLoop, RateLoopGains
+from quad_offboard.trajectories import Trajectory
+from quad_offboard.vehicle.dynamics import (
+    INPUT_NAMES,
+    OUTPUT_INDICES,
+    RATE_INPUT_NAMES,
+    dynamics,
+    inverse_motor_map,
+    motor_map,
+    net_rotor_speed,
+    rk4_step,
+)
+from quad_offboard.vehicle.params import VehicleParams, load_vehicle
+
+PlantKind = Literal["thrust-torque", "rates"]
+
+#: Divergence limits: position box (m) and tilt (deg).
+MAX_POSITION_M = 100.0
+MAX_TILT_DEG = 80.0
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """Integration settings: ``physics_hz`` must be an integer multiple of the controller rate."""
+
+    physics_hz: float = 1000.0
+    duration_s: float | None = None  # None: the scenario's duration
+    rate_loop: RateLoopGains = RateLoopGains()
+
+
+def true_params(scenario: Scenario, estimated: VehicleParams | None = None) -> VehicleParams:
+    """The truth of a scenario: its vehicle (or *estimated*) with m and J scaled (paper §5: 110 %)."""
+    base = estimated if estimated is not None else load_vehicle(scenario.truth.vehicle)
+    return base.scaled(scenario.truth.mass_scale, scenario.truth.inertia_scale)
+
+
+def actuate(u_cmd: np.ndarray, p: VehicleParams, efficiency: np.ndarray) -> tuple[np.ndarray, float]:
+    """What the rotors deliver for a commanded [F_z, M_x, M_y, M_z] (eq. 4 and its inverse).
+
+    Returns the applied u and the net rotor speed Omega_r. Rotor speeds saturate at the vehicle's
+    limits; each rotor's thrust and drag torque are scaled by its efficiency.
+    """
+    w = inverse_motor_map(u_cmd, p, saturate=True)
+    if np.all(efficiency == 1.0):
+        return motor_map(w, p), net_rotor_speed(w)
+    return motor_map(w * np.sqrt(efficiency), p), net_rotor_speed(w)
+
+
+def divergence(x: np.ndarray) -> str | None:
+    """Why the state *x* counts as diverged (None if it does not)."""
+    if not np.all(np.isfinite(x)):
+        return "non-finite state"
+    if np.max(np.abs(x[0:3])) > MAX_POSITION_M:
+        return f"position beyond {MAX_POSITION_M:g} m"
+    cos_tilt = math.cos(x[3]) * math.cos(x[4])
+    if cos_tilt < math.cos(math.radians(MAX_TILT_DEG)):
+        return f"tilt beyond {MAX_TILT_DEG:g} deg"
+    return None
+
+
+def controller_state(x_p: np.ndarray, plant_kind: str) -> np.ndarray:
+    """The state the controller's design plant uses: x_p (12) or [pos, att, vel] (9) for the rate plant."""
+    return x_p[:9].copy() if plant_kind == "rates" else x_p.copy()
+
+
+def simulate(scenario: Scenario, controller: Controller, *, estimated: VehicleParams | None = None,
+             trajectory: Trajectory | None = None, config: SimConfig | None = None,
+             log: ControllerLogWriter | None = None, controller_name: str | None = None) -> FlightRecord:
+    """Fly *scenario* with *controller* on the nonlinear truth and return the per-tick record.
+
+    *estimated* are the controller's parameter estimates (default: the scenario's vehicle file); the
+    truth is :func:`true_params`. The plant kind follows ``controller.plant.kind``. If *log* is
+    given every tick is also written to it (the caller closes it).
+    """
+    cfg = config or SimConfig()
+    plant_kind = controller.plant.kind
+    estimated = estimated if estimated is not None else load_vehicle(scenario.truth.vehicle)
+    truth0 = true_params(scenario, estimated)
+    traj = trajectory if trajectory is not None else scenario.trajectory()
+    duration = float(cfg.duration_s if cfg.duration_s is not None else scenario.duration_s)
+    if duration <= 0:
+        raise ValueError(f"duration must be positive, got {duration}")
+    ratio = cfg.physics_hz * controller.period_s
+    n_sub = int(round(ratio))
+    if n_sub < 1 or abs(ratio - n_sub) > 1e-9:
+        raise ValueError(f"physics rate {cfg.physics_hz:g} Hz must be an integer multiple of the controller "
+                         f"rate {1.0 / controller.period_s:g} Hz")
+    dt = 1.0 / cfg.physics_hz
+    n_ticks = int(math.floor(duration / controller.period_s + 1e-9)) + 1
+    rate_loop = RateLoop(estimated, cfg.rate_loop) if plant_kind == "rates" else None
+
+    x = scenario.initial_state.as_state()
+    controller.reset(0.0, controller_state(x, plant_kind))
+    if rate_loop is not None:
+        rate_loop.reset()
+
+    rec_t, rec_x, rec_yd, outs, timing = [], [], [], [], []
+    reason = divergence(x)
+    mass_factor, p_true = 1.0, truth0
+    for k in range(n_ticks if reason is None else 0):
+        t = k * n_sub / cfg.physics_hz
+        ref = traj.sample(t)
+        c0 = time.perf_counter()
+        out: ControlOutput = controller.step(t, controller_state(x, plant_kind), ref)
+        compute_ms = (time.perf_counter() - c0) * 1e3
+        rec_t.append(t)
+        rec_x.append(x.copy())
+        rec_yd.append(ref.y_d.copy())
+        outs.append(out)
+        tick_timing = {"loop_dt_ms": controller.period_s * 1e3, "compute_ms": compute_ms,
+                       "latency_ms": math.nan}
+        timing.append(tick_timing)
+        if log is not None:
+            log.write_tick(t, x, ref.y_d, out, tick_timing)
+        if k == n_ticks - 1:
+            break
+        u_cmd = np.asarray(out.u, dtype=float)
+        for j in range(n_sub):
+            tj = (k * n_sub + j) / cfg.physics_hz
+            dist = disturbance_at(scenario.events, tj)
+            if dist.mass_factor != mass_factor:
+                mass_factor, p_true = dist.mass_factor, truth0.scaled(dist.mass_factor, 1.0)
+            if rate_loop is not None:
+                u_tt = np.concatenate([[u_cmd[0]], rate_loop.torques(x, u_cmd[1:4], dt)])
+            else:
+                u_tt = u_cmd
+            u_act, omega_r = actuate(u_tt, p_true, dist.motor_efficiency)
+            force, torque = dist.force_ned, dist.torque_body
+
+            def f(s: np.ndarray, u_act=u_act, omega_r=omega_r, force=force, torque=torque,
+                  p_true=p_true) -> np.ndarray:
+                return dynamics(s, u_act, p_true, omega_r, force, torque)
+
+            x = rk4_step(f, x, dt)
+            reason = divergence(x)
+            if reason is not None:
+                break
+        if reason is not None:
+            break
+
+    return _record(scenario, controller, controller_name, plant_kind, cfg, duration, rec_t, rec_x, rec_yd,
+                   outs, timing, reason)
+
+
+def _record(scenario: Scenario, controller: Controller, controller_name: str | None, plant_kind: str,
+            cfg: SimConfig, duration: float, rec_t, rec_x, rec_yd, outs: list[ControlOutput], timing,
+            reason: str | None) -> FlightRecord:
+    n = len(rec_t)
+
+    def stack(get, width: int) -> np.ndarray:
+        return np.array([np.asarray(get(o), float)[:width] for o in outs]).reshape(n, width)
+
+    keys = sorted({k for o in outs for k, v in o.diagnostics.items() if np.isscalar(v)})
+    diagnostics = {k: np.array([float(o.diagnostics.get(k, math.nan)) for o in outs]) for k in keys}
+    x = np.array(rec_x).reshape(n, 12)
+    meta = {
+        "source": "simulate",
+        "scenario": scenario.name,
+        "controller": controller_name or controller.name,
+        "plant_kind": plant_kind,
+        "rate_hz": 1.0 / controller.period_s,
+        "physics_hz": cfg.physics_hz,
+        "duration_s": duration,
+        "input_names": list(RATE_INPUT_NAMES if plant_kind == "rates" else INPUT_NAMES),
+        "metric_spec": metric_spec(scenario).as_dict(),
+    }
+    return FlightRecord(
+        meta=meta, t=np.array(rec_t, float), x=x,
+        y=x[:, list(OUTPUT_INDICES)] if n else np.zeros((0, 4)),
+        y_m=stack(lambda o: o.y_m, 4), y_d=np.array(rec_yd).reshape(n, 4), e=stack(lambda o: o.e, 4),
+        r=stack(lambda o: o.r, 4), u=stack(lambda o: o.u, 4), diagnostics=diagnostics,
+        timing={k: np.array([tt[k] for tt in timing], float) for k in TIMING_FIELDS},
+        summary={"diverged": reason is not None, "divergence": reason,
+                 "t_end_s": float(rec_t[-1]) if rec_t else 0.0},
+    )
