@@ -16,10 +16,12 @@ import numpy as np
 
 @dataclass
 class TimingStats:
-    """Loop jitter (wake-up lateness against the deadline) and telemetry-to-setpoint latency, in s."""
+    """Loop jitter (wake-up lateness against the deadline), telemetry-to-setpoint latency and the
+    compute time per tick (wake-up to setpoint sent), in s."""
 
     jitter_s: list[float] = field(default_factory=list)
     latency_s: list[float] = field(default_factory=list)
+    compute_s: list[float] = field(default_factory=list)
     overruns: int = 0
 
     @staticmethod
@@ -35,6 +37,8 @@ class TimingStats:
             "latency_p50_ms": 1e3 * self._pct(self.latency_s, 50),
             "latency_p99_ms": 1e3 * self._pct(self.latency_s, 99),
             "latency_max_ms": 1e3 * (max(self.latency_s) if self.latency_s else math.nan),
+            "compute_p50_ms": 1e3 * self._pct(self.compute_s, 50),
+            "compute_p99_ms": 1e3 * self._pct(self.compute_s, 99),
             "loop_overruns": float(self.overruns),
         }
 

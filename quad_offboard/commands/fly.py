@@ -1,0 +1,120 @@
+"""``quad-offboard fly``: fly a scenario on a PX4/ArduPilot vehicle (or the bundled SITL) over MAVLink."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+from pathlib import Path
+from typing import Any
+
+from quad_offboard.config import ConfigError
+
+HELP = "fly a scenario offboard over MAVLink (telemetry in, MRAC at a fixed rate, setpoints out)"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--connect", required=True, metavar="URL",
+                        help="udpin://0.0.0.0:14540, udpout://HOST:PORT, tcp://HOST:PORT or serial:///dev/X:BAUD")
+    add_flight_arguments(parser)
+
+
+def add_flight_arguments(parser: argparse.ArgumentParser, scenario_default: str | None = None) -> None:
+    """The flags ``fly`` and ``demo`` share."""
+    parser.add_argument("--scenario", required=scenario_default is None, default=scenario_default,
+                        metavar="NAME-OR-FILE", help="scenario under config/scenarios/ or a YAML path")
+    parser.add_argument("--config", default="default", metavar="NAME-OR-FILE",
+                        help="fly configuration under config/fly/ (limits, geofence, timeouts)")
+    parser.add_argument("--controller", metavar="PRESET", help="controller preset (default: recommended)")
+    parser.add_argument("--output", choices=("thrust-torque", "rates"),
+                        help="thrust-torque: SET_ACTUATOR_CONTROL_TARGET; "
+                        "rates: SET_ATTITUDE_TARGET body rates")
+    parser.add_argument("--autopilot", choices=("auto", "px4", "ardupilot"), help="dialect (default: detect)")
+    parser.add_argument("--rate", type=float, metavar="HZ", help="controller rate (default 250)")
+    parser.add_argument("--lockstep", action="store_true",
+                        help="step once per telemetry tick of a lockstep SITL (docs/lockstep.md)")
+    parser.add_argument("--duration", type=float, metavar="S",
+                        help="scenario time to fly (default: scenario's)")
+    parser.add_argument("--end", choices=("hold", "land"),
+                        help="after the scenario (default: land, then disarm)")
+    view = parser.add_mutually_exclusive_group()
+    view.add_argument("--dashboard", dest="dashboard", action="store_true", default=None,
+                      help="live dashboard (default when stdout is a terminal)")
+    view.add_argument("--headless", dest="dashboard", action="store_false", help="plain log lines")
+    parser.add_argument("--log", type=Path, metavar="DIR",
+                        help="write flight.tlog, controller_log.csv, fly.log")
+    parser.add_argument("--json", metavar="FILE",
+                        help="write the metrics and loop figures as JSON (- = stdout)")
+
+
+def flight_config(args: argparse.Namespace):
+    """FlyConfig from --config, overridden by the flags."""
+    from quad_offboard.service.config import load_fly_config
+
+    cfg = load_fly_config(args.config)
+    overrides: dict[str, Any] = {}
+    for flag, key in (("controller", "controller"), ("output", "output"), ("autopilot", "autopilot"),
+                      ("rate", "rate_hz"), ("end", "end_action")):
+        value = getattr(args, flag, None)
+        if value is not None:
+            overrides[key] = value
+    if args.rate is not None and args.rate != cfg.rate_hz:
+        overrides["telemetry_hz"] = max(cfg.telemetry_hz, args.rate)
+    try:
+        return dataclasses.replace(cfg, **overrides)
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from exc
+
+
+def print_summary(result, out=sys.stdout) -> None:
+    """The figures at the end of a flight, one per line."""
+    m = result.metrics
+    print(f"quad-offboard fly: {result.message}", file=out)
+    keys = [k for k in m if k not in ("scenario", "controller")]
+    print(f"  scenario {m.get('scenario')}  controller {m.get('controller')}  ticks "
+          f"{len(result.record) if result.record is not None else 0}", file=out)
+    for k in keys:
+        v = m[k]
+        print(f"  {k:<24} {v:.6g}" if isinstance(v, float) else f"  {k:<24} {v}", file=out)
+    t = result.timing
+    for k in ("loop_jitter_p99_ms", "latency_p50_ms", "latency_p99_ms", "compute_p99_ms", "loop_overruns"):
+        if k in t:
+            print(f"  {k:<24} {t[k]:.4g}", file=out)
+    print(f"  failsafe                 {result.failsafe.describe() if result.failsafe else None}", file=out)
+    out.flush()
+
+
+def build_request(args: argparse.Namespace, url: str):
+    from quad_offboard.scenario import load_scenario
+    from quad_offboard.service.runner import FlyRequest
+
+    if args.duration is not None and args.duration <= 0:
+        raise ConfigError(f"--duration must be positive, got {args.duration:g}")
+    dashboard = args.dashboard if args.dashboard is not None else sys.stdout.isatty()
+    return FlyRequest(url=url, scenario=load_scenario(args.scenario), cfg=flight_config(args),
+                      lockstep=bool(args.lockstep), duration_s=args.duration, log_dir=args.log,
+                      dashboard=dashboard)
+
+
+def execute(req, json_path: str | None) -> int:
+    """Fly *req*, print the figures, write the JSON; returns the exit code."""
+    from quad_offboard.service.app import run_flight
+    from quad_offboard.service.runner import result_json, write_json
+
+    result = run_flight(req)
+    print_summary(result, sys.stdout if json_path != "-" else sys.stderr)
+    if json_path:
+        write_json(json_path, result_json(result, req))
+    if result.exit_code != 0:
+        print(f"quad-offboard fly: {result.message}", file=sys.stderr, flush=True)
+    return result.exit_code
+
+
+def run(args: argparse.Namespace) -> int:
+    from quad_offboard.link import LinkUrlError, parse_url
+
+    try:
+        parse_url(args.connect)
+    except LinkUrlError as exc:
+        raise ConfigError(f"--connect: {exc}") from exc
+    return execute(build_request(args, args.connect), args.json)

@@ -1,0 +1,105 @@
+"""I/O edge of the service: logging, the link (connection + .tlog, session, telemetry), the runner,
+signal handlers and the dashboard, wired for one flight."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import sys
+from pathlib import Path
+
+from quad_offboard.link import MavlinkConnection
+from quad_offboard.link.session import AutopilotSession
+from quad_offboard.link.telemetry import TelemetryState
+from quad_offboard.service.runner import (
+    EXIT_LINK_LOST,
+    FlightResult,
+    FlightRunner,
+    FlyRequest,
+    install_signal_handlers,
+)
+
+log = logging.getLogger("quad_offboard.service")
+
+
+class _FlushingFileHandler(logging.FileHandler):
+    """A file handler that flushes every record (a crash keeps the log)."""
+
+    def emit(self, record: logging.LogRecord) -> None:
+        super().emit(record)
+        self.flush()
+
+
+def setup_logging(log_dir: Path | None, quiet_console: bool) -> list[logging.Handler]:
+    """``fly.log`` in the log directory (DEBUG, flushed per record) and stderr (INFO, or WARNING
+    while the dashboard owns the terminal)."""
+    root = logging.getLogger("quad_offboard")
+    root.setLevel(logging.DEBUG)
+    handlers: list[logging.Handler] = []
+    fmt = logging.Formatter("%(asctime)s.%(msecs)03d %(levelname)s %(name)s: %(message)s", "%H:%M:%S")
+    console = logging.StreamHandler(sys.stderr)
+    console.setLevel(logging.WARNING if quiet_console else logging.INFO)
+    console.setFormatter(logging.Formatter("quad-offboard: %(message)s"))
+    handlers.append(console)
+    if log_dir is not None:
+        log_dir.mkdir(parents=True, exist_ok=True)
+        fh = _FlushingFileHandler(log_dir / "fly.log", mode="w", encoding="utf-8")
+        fh.setLevel(logging.DEBUG)
+        fh.setFormatter(fmt)
+        handlers.append(fh)
+    for h in handlers:
+        root.addHandler(h)
+    return handlers
+
+
+def teardown_logging(handlers: list[logging.Handler]) -> None:
+    root = logging.getLogger("quad_offboard")
+    for h in handlers:
+        root.removeHandler(h)
+        h.close()
+
+
+async def fly_async(req: FlyRequest, controller_factory=None) -> FlightResult:
+    """Open the link, run one flight, close everything (the .tlog and logs are flushed on every exit)."""
+    tlog = req.log_dir / "flight.tlog" if req.log_dir else None
+    try:
+        conn_cm = MavlinkConnection.open(req.url, source_system=req.source_system, source_component=191,
+                                         tlog_path=tlog)
+        conn = await conn_cm.__aenter__()
+    except (OSError, ValueError) as exc:
+        from quad_offboard.config import ConfigError
+        raise ConfigError(f"cannot open {req.url}: {exc}") from exc
+    try:
+        async with AutopilotSession(conn) as session:
+            telemetry = TelemetryState(session)
+            runner = FlightRunner(req, conn, session, telemetry, controller_factory)
+            remove_signals = install_signal_handlers(runner)
+            dash = None
+            try:
+                if req.dashboard:
+                    from quad_offboard.service.dashboard_feed import open_dashboard
+                    dash = await open_dashboard(runner)
+                result = await runner.run()
+            finally:
+                if dash is not None:
+                    with contextlib.suppress(Exception):
+                        await dash.__aexit__(None, None, None)
+                remove_signals()
+                telemetry.close()
+            return result
+    finally:
+        with contextlib.suppress(Exception):
+            await conn_cm.__aexit__(None, None, None)
+
+
+def run_flight(req: FlyRequest, controller_factory=None) -> FlightResult:
+    """Synchronous wrapper with logging set up; never leaves the event loop or the log open."""
+    handlers = setup_logging(req.log_dir, quiet_console=req.dashboard)
+    try:
+        return asyncio.run(fly_async(req, controller_factory))
+    except TimeoutError as exc:  # a link-level timeout that escaped the runner
+        log.error("link timeout: %s", exc)
+        raise SystemExit(EXIT_LINK_LOST) from exc
+    finally:
+        teardown_logging(handlers)

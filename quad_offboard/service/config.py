@@ -1,0 +1,73 @@
+"""Configuration of ``quad-offboard fly`` (``config/fly/*.yaml``), loaded with the shared YAML code.
+
+Command-line flags override the file; every key is checked by :func:`quad_offboard.config.build_dataclass`
+(unknown keys get a did-you-mean hint).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal
+
+from quad_offboard.config import ConfigError, build_dataclass, load_yaml, resolve_config
+from quad_offboard.service.outputs import OutputKind, OutputLimits
+from quad_offboard.service.supervisor import SafetyConfig
+
+
+@dataclass(frozen=True)
+class TakeoffConfig:
+    """Climb to the scenario origin when the vehicle starts on the ground (PX4: position setpoints)."""
+
+    #: The vehicle counts as "on the ground" below this altitude above home, m.
+    ground_altitude_m: float = 0.3
+    #: Reached when within this distance of the origin and slower than ``settle_speed_m_s``.
+    tolerance_m: float = 0.1
+    settle_speed_m_s: float = 0.1
+    timeout_s: float = 30.0
+
+
+@dataclass(frozen=True)
+class FlyConfig:
+    """Everything ``fly`` needs besides the link URL and the scenario."""
+
+    controller: str = "recommended"
+    #: Estimated vehicle parameters (the design model; the truth lives in the SITL).
+    vehicle: str = "paper"
+    output: OutputKind = "thrust-torque"
+    autopilot: Literal["auto", "px4", "ardupilot"] = "auto"
+    rate_hz: float = 250.0
+    #: Telemetry rate requested with SET_MESSAGE_INTERVAL (LOCAL_POSITION_NED, ATTITUDE), Hz.
+    telemetry_hz: float = 250.0
+    #: Heading of the operating point: ``scenario`` (its heading_deg) or ``current``.
+    heading: Literal["scenario", "current"] = "scenario"
+    #: Safe hover setpoints streamed before asking for OFFBOARD (PX4 wants > 2 Hz for >= 1 s).
+    prearm_stream_s: float = 1.0
+    #: After the scenario: hand the vehicle back in ``hold`` or ``land`` (then disarm once landed).
+    end_action: Literal["hold", "land"] = "land"
+    disarm_after_land: bool = True
+    land_timeout_s: float = 60.0
+    connect_timeout_s: float = 15.0
+    #: Handshake confirmation timeout (ACK and heartbeat), s.
+    confirm_timeout_s: float = 3.0
+    takeoff: TakeoffConfig = field(default_factory=TakeoffConfig)
+    safety: SafetyConfig = field(default_factory=SafetyConfig)
+    limits: OutputLimits = field(default_factory=OutputLimits)
+
+    def __post_init__(self) -> None:
+        if not 1.0 <= self.rate_hz <= 2000.0:
+            raise ConfigError(f"rate_hz: must be in [1, 2000] Hz, got {self.rate_hz:g}")
+        if self.telemetry_hz <= 0:
+            raise ConfigError(f"telemetry_hz: must be positive, got {self.telemetry_hz:g}")
+        if self.prearm_stream_s < 1.0:
+            raise ConfigError("prearm_stream_s: PX4 needs the setpoint stream for at least 1 s before "
+                              f"OFFBOARD, got {self.prearm_stream_s:g}")
+
+
+def load_fly_config(name_or_path: str | Path = "default") -> FlyConfig:
+    """Load ``config/fly/NAME.yaml`` or a path."""
+    path = resolve_config(name_or_path, "fly")
+    try:
+        return build_dataclass(FlyConfig, load_yaml(path))
+    except ConfigError as exc:
+        raise ConfigError(f"{path}: {exc}") from exc

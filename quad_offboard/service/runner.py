@@ -1,0 +1,763 @@
+"""The flight runner behind ``quad-offboard fly``: connect, hand over, fly the scenario, hand back.
+
+One asyncio task carries the loop (:meth:`FlightRunner._loop`): in real time it wakes on absolute
+deadlines (:class:`~quad_offboard.service.timing.FixedRateClock`, default 250 Hz); in lockstep it
+steps once per telemetry tick of the SITL (docs/lockstep.md: tick burst k in, setpoint k stamped
+t_k out, the SITL advances by one period). Each tick it does what the current *phase* says:
+
+* ``stream``  - the safe hover setpoint (before OFFBOARD, and while handing back);
+* ``takeoff`` - a position setpoint to the scenario origin (vehicle started on the ground, PX4);
+* ``control`` - the controller: x_scenario = x_local - origin, ``controller.step(t, x, ref)``,
+  supervisor checks, setpoint out, one controller-log row;
+* ``paused``  - nothing (lockstep handshake: the SITL's time stands still while the commands go);
+* ``idle``    - nothing (after the hand-back in real time).
+
+A watchdog task applies the telemetry timeout (default 0.3 s) independently of the loop, so a dead
+or frozen autopilot is detected even while the loop waits for a tick.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import logging
+import math
+import signal
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink
+
+from quad_offboard.control.base import Controller, ControlOutput
+from quad_offboard.logs.controller_log import TIMING_FIELDS, ControllerLogWriter, FlightRecord
+from quad_offboard.metrics import compute_metrics, metric_spec
+from quad_offboard.scenario import Scenario
+from quad_offboard.service import handshake
+from quad_offboard.service.config import FlyConfig
+from quad_offboard.service.outputs import (
+    NonFiniteSetpoint,
+    Setpoint,
+    encode_setpoint,
+    hover_setpoint,
+    make_setpoint,
+)
+from quad_offboard.service.supervisor import (
+    Supervisor,
+    Trigger,
+    check_command,
+    check_state,
+    check_telemetry,
+)
+from quad_offboard.service.timing import FixedRateClock, TimingStats
+from quad_offboard.sim.closed_loop import divergence
+from quad_offboard.vehicle.dynamics import INPUT_NAMES, OUTPUT_INDICES, RATE_INPUT_NAMES
+from quad_offboard.vehicle.params import VehicleParams, load_vehicle
+
+log = logging.getLogger("quad_offboard.service")
+
+EXIT_OK = 0
+EXIT_ERROR = 1
+EXIT_FAILSAFE = 3
+EXIT_LINK_LOST = 4
+EXIT_HANDSHAKE = 5
+EXIT_SIGINT = 130
+EXIT_SIGTERM = 143
+
+Phase = Literal["stream", "takeoff", "control", "paused", "idle"]
+POSITION_SOURCES = ("LOCAL_POSITION_NED", "ODOMETRY")
+ATTITUDE_SOURCES = ("ATTITUDE", "ATTITUDE_QUATERNION", "ODOMETRY")
+#: SET_POSITION_TARGET_LOCAL_NED type_mask: position + yaw (velocity, acceleration, yaw rate ignored).
+POSITION_ONLY_MASK = 0b0000_1001_1111_1000
+
+
+class FlightAbort(RuntimeError):
+    """Ends a flight early with an exit code and a message for the user."""
+
+    def __init__(self, code: int, message: str) -> None:
+        super().__init__(message)
+        self.code = code
+
+
+@dataclass
+class FlyRequest:
+    """One flight: where the autopilot is, what to fly and how."""
+
+    url: str
+    scenario: Scenario
+    cfg: FlyConfig = field(default_factory=FlyConfig)
+    lockstep: bool = False
+    duration_s: float | None = None
+    log_dir: Path | None = None
+    dashboard: bool = False
+    source_system: int = 1
+
+    @property
+    def duration(self) -> float:
+        """Scenario time flown by the controller, s."""
+        return float(self.duration_s if self.duration_s is not None else self.scenario.duration_s)
+
+
+class TickRecorder:
+    """Collects the control phase, one entry per controller tick, and writes each tick to the
+    controller log (the sim engineer's :class:`ControllerLogWriter`, flushed every row) at once."""
+
+    def __init__(self, meta: dict[str, Any], input_names: tuple[str, ...],
+                 log_path: Path | None = None) -> None:
+        self.meta = meta
+        self.input_names = input_names
+        self.writer = ControllerLogWriter(log_path, meta, input_names) if log_path else None
+        self.t: list[float] = []
+        self.x: list[np.ndarray] = []
+        self.y_d: list[np.ndarray] = []
+        self.outs: list[ControlOutput] = []
+        self.timing: list[dict[str, float]] = []
+        self.saturated: list[tuple[bool, ...]] = []
+
+    def append(self, t: float, x: np.ndarray, y_d: np.ndarray, out: ControlOutput, sp: Setpoint,
+               timing: dict[str, float]) -> None:
+        self.t.append(t)
+        self.x.append(np.array(x, float))
+        self.y_d.append(np.array(y_d, float))
+        self.outs.append(out)
+        self.timing.append(timing)
+        self.saturated.append(sp.saturated)
+        if self.writer is not None:
+            self.writer.write_tick(t, x, y_d, out, timing)
+
+    def __len__(self) -> int:
+        return len(self.t)
+
+    def record(self, summary: dict[str, Any]) -> FlightRecord:
+        """The flown ticks as the shared :class:`FlightRecord` (what ``compute_metrics`` reads)."""
+        n = len(self.t)
+        x = np.array(self.x, float).reshape(n, 12)
+
+        def stack(get) -> np.ndarray:
+            return np.array([np.asarray(get(o), float)[:4] for o in self.outs]).reshape(n, 4)
+
+        keys = sorted({k for o in self.outs for k, v in o.diagnostics.items() if np.isscalar(v)})
+        return FlightRecord(
+            meta=dict(self.meta, input_names=list(self.input_names)), t=np.array(self.t, float), x=x,
+            y=x[:, list(OUTPUT_INDICES)], y_m=stack(lambda o: o.y_m),
+            y_d=np.array(self.y_d, float).reshape(n, 4), e=stack(lambda o: o.e), r=stack(lambda o: o.r),
+            u=stack(lambda o: o.u),
+            diagnostics={k: np.array([float(o.diagnostics.get(k, math.nan)) for o in self.outs])
+                         for k in keys},
+            timing={k: np.array([tt.get(k, math.nan) for tt in self.timing], float) for k in TIMING_FIELDS},
+            summary=summary)
+
+    def close(self, summary: dict[str, Any]) -> None:
+        if self.writer is not None:
+            self.writer.close(summary)
+            self.writer = None
+
+
+@dataclass
+class FlightResult:
+    """The outcome of :func:`run_flight`."""
+
+    exit_code: int
+    message: str
+    record: FlightRecord | None
+    metrics: dict[str, Any] = field(default_factory=dict)
+    failsafe: Trigger | None = None
+    failsafe_time_unix: float | None = None
+    timing: dict[str, float] = field(default_factory=dict)
+    link_latency_ms: dict[str, float] = field(default_factory=dict)
+    hand_back_confirmed: bool | None = None
+    completed: bool = False
+
+
+def position_in_scenario(x_local: np.ndarray, scenario: Scenario) -> np.ndarray:
+    """x_scenario = x_local - origin_local_ned (positions only; attitude and rates unchanged)."""
+    x = np.array(x_local, dtype=float)
+    x[0:3] -= scenario.origin_local_ned
+    return x
+
+
+def build_flight_controller(cfg: FlyConfig, params: VehicleParams, heading_rad: float) -> Controller:
+    """The same controller object the in-process simulation builds (MRAC engineer's factory)."""
+    from quad_offboard.control.factory import build_controller
+
+    plant_kind = "rates" if cfg.output == "rates" else "thrust-torque"
+    return build_controller(cfg.controller, params, plant_kind=plant_kind, heading_rad=heading_rad,
+                            rate_hz=cfg.rate_hz)
+
+
+class FlightRunner:
+    """Carries one flight over an open link (``MavlinkConnection`` + ``AutopilotSession`` +
+    ``TelemetryState`` of :mod:`quad_offboard.link`)."""
+
+    def __init__(self, req: FlyRequest, conn, session, telemetry,
+                 controller_factory: Callable[[FlyConfig, VehicleParams, float], Controller] | None = None
+                 ) -> None:
+        self.req = req
+        self.cfg = req.cfg
+        self.conn = conn
+        self.session = session
+        self.telemetry = telemetry
+        self.params = load_vehicle(self.cfg.vehicle)
+        self.trajectory = req.scenario.trajectory()
+        self.origin = req.scenario.origin_local_ned
+        self.controller_factory = controller_factory or build_flight_controller
+        self.controller: Controller | None = None
+        self.supervisor = Supervisor(self.cfg.safety)
+        self.stats = TimingStats()
+        self.recorder: TickRecorder | None = None
+        self._last_control_wall: float | None = None
+        self.divergence: str | None = None
+        self._phase: Phase = "stream"
+        self.phase_since = 0.0
+        self._answered_ms: int | None = None  # lockstep: time_boot_ms of the last tick answered
+        self._odometry_usec = -1
+        self.flavour: handshake.Flavour = "px4"
+        self.period_s = 1.0 / self.cfg.rate_hz
+        self.safe_sp = hover_setpoint(self.cfg.output, self.params, limits=self.cfg.limits)
+        self.takeoff_target = self.origin.copy()
+        self.heading_rad = math.radians(req.scenario.heading_deg)
+        self.stop_event = asyncio.Event()
+        self.stop_reason: Trigger | None = None
+        self.stop_code = EXIT_OK
+        self.failsafe_time_unix: float | None = None
+        self.ticks = 0                    # setpoints sent (all phases)
+        self.t0_usec: int | None = None   # lockstep: vehicle time of scenario t = 0
+        self.k0: int | None = None        # real time: clock tick of scenario t = 0
+        self.control_done = asyncio.Event()
+        self.tick_event = asyncio.Event()
+        self.last_out: ControlOutput | None = None
+        self.last_sp: Setpoint = self.safe_sp
+        self.t_scenario = 0.0
+        self.messages: list[str] = []
+        self._loop_error: BaseException | None = None
+
+    @property
+    def phase(self) -> Phase:
+        """What the loop does on each tick (see the module docstring)."""
+        return self._phase
+
+    @phase.setter
+    def phase(self, value: Phase) -> None:
+        if value != self._phase:
+            self._phase = value
+            self.phase_since = asyncio.get_running_loop().time()
+
+    # --- messages -------------------------------------------------------------------------------
+
+    def note(self, level: int, text: str, *args: Any) -> None:
+        """Log *text* and keep it for the dashboard's message pane."""
+        msg = text % args if args else text
+        log.log(level, msg)
+        self.messages.append(msg)
+        del self.messages[:-20]
+
+    # --- stopping -------------------------------------------------------------------------------
+
+    def request_stop(self, trig: Trigger, code: int) -> None:
+        """Stop driving at once (the loop falls back to the safe setpoint) and hand the vehicle back."""
+        first = self.supervisor.offer(trig, self.t_scenario) if trig.kind not in ("pilot", "signal") else trig
+        if self.stop_reason is not None:
+            return
+        if first is None and self.supervisor.tripped is not None:
+            trig = self.supervisor.tripped
+        self.stop_reason = trig
+        self.stop_code = code
+        self.failsafe_time_unix = time.time()
+        if self.phase in ("control", "takeoff"):
+            self.phase = "stream"
+        self.note(logging.ERROR if code not in (EXIT_OK,) else logging.WARNING,
+                  "stop (%s): %s", trig.kind, trig.describe())
+        self.stop_event.set()
+
+    def on_key(self, key: str) -> None:
+        """Dashboard keys: l land, h hold, q quit safely (land)."""
+        actions = {"l": "land", "h": "hold", "q": "land"}
+        if key in actions:
+            self.request_stop(Trigger("pilot", f"key '{key}' pressed", actions[key]), EXIT_OK)  # type: ignore[arg-type]
+
+    # --- the loop -------------------------------------------------------------------------------
+
+    async def _next_sample(self, clock: FixedRateClock | None):
+        """Real time: the next deadline and the newest telemetry; lockstep: the next tick burst."""
+        if clock is not None:
+            await clock.tick()
+            return self.telemetry.sample()
+        try:  # tick k: returned at once if it arrived while the loop was paused
+            return await self.telemetry.next_tick(timeout=self.cfg.safety.telemetry_timeout_s,
+                                                  after_ms=self._answered_ms)
+        except TimeoutError:
+            return None
+
+    def _on_message(self, msg) -> None:
+        if msg.get_type() == "ODOMETRY":
+            self._odometry_usec = int(msg.time_usec)
+
+    def _stamp(self, sample) -> tuple[int, int]:
+        """(time_boot_ms, time_usec) to stamp a setpoint with: the tick's own stamps (lockstep)."""
+        ms = int(getattr(sample, "time_boot_ms", 0) or 0) if sample is not None else 0
+        us = self._odometry_usec if self._odometry_usec // 1000 == ms else ms * 1000
+        return ms, us
+
+    def _send(self, sp: Setpoint, sample) -> bool:
+        target = self.session.target
+        ms, us = self._stamp(sample)
+        try:
+            msg = encode_setpoint(self.conn.mav, sp, target.system, target.component, ms, us)
+        except NonFiniteSetpoint as exc:  # never reached with a checked setpoint; kept as the last guard
+            self.request_stop(Trigger("nonfinite", str(exc), self.cfg.safety.on_nonfinite), EXIT_FAILSAFE)
+            return False
+        self.conn.send(msg)
+        self.ticks += 1
+        self.last_sp = sp
+        return True
+
+    def _send_position_target(self, sample) -> None:
+        target = self.session.target
+        ms, _ = self._stamp(sample)
+        x, y, z = (float(v) for v in self.takeoff_target)
+        self.conn.send(self.conn.mav.set_position_target_local_ned_encode(
+            ms, target.system, target.component, mavlink.MAV_FRAME_LOCAL_NED, POSITION_ONLY_MASK,
+            x, y, z, 0, 0, 0, 0, 0, 0, self.heading_rad, 0))
+        self.ticks += 1
+
+    def _scenario_time(self, sample, k: int | None) -> float:
+        if self.req.lockstep:
+            return (self._tick_usec(sample) - self.t0_usec) * 1e-6
+        return (k - self.k0) * self.period_s
+
+    def _tick_usec(self, sample) -> int:
+        return self._stamp(sample)[1]
+
+    def _control_tick(self, sample, k: int | None, woke_at: float) -> None:
+        x_local = np.asarray(sample.x_p, float)
+        t = self._scenario_time(sample, k)
+        if t > self.req.duration + 0.5 * self.period_s:  # ticks t = 0, T, ..., duration, as simulate
+            self.phase = "stream"
+            self.control_done.set()
+            self._send(self.safe_sp, sample)
+            return
+        self.t_scenario = t
+        trig = check_state(x_local, self.origin, self.cfg.safety, in_scenario=True)
+        if trig is not None and trig.action != "warn":
+            self.request_stop(trig, EXIT_FAILSAFE)
+            self._send(self.safe_sp, sample)
+            return
+        x = position_in_scenario(x_local, self.req.scenario)
+        assert self.controller is not None
+        ref = self.trajectory.sample(t)
+        out = self.controller.step(t, x[: self.controller.plant.n], ref)
+        trig = check_command(out.u, out.diagnostics, self.cfg.safety)
+        if trig is not None:
+            new = self.supervisor.offer(trig, t)
+            if trig.action != "warn":
+                self.request_stop(trig, EXIT_FAILSAFE)
+                self._send(self.safe_sp, sample)
+                return
+            if new is not None:
+                self.note(logging.WARNING, "supervisor: %s", trig.describe())
+        sp = make_setpoint(self.cfg.output, out.u, self.params, self.cfg.limits)
+        self._send(sp, sample)
+        now = asyncio.get_running_loop().time()
+        latency = now - float(sample.time_local)
+        self.stats.latency_s.append(latency)
+        self.stats.compute_s.append(now - woke_at)
+        loop_dt = now - self._last_control_wall if self._last_control_wall is not None else math.nan
+        self._last_control_wall = now
+        self.last_out = out
+        assert self.recorder is not None
+        self.recorder.append(t, x, ref.y_d, out, sp, {"loop_dt_ms": 1e3 * loop_dt,
+                                                     "compute_ms": 1e3 * (now - woke_at),
+                                                     "latency_ms": 1e3 * latency})
+        if self.divergence is None:
+            self.divergence = divergence(x)
+
+    async def _loop(self) -> None:
+        clock = None if self.req.lockstep else FixedRateClock(self.period_s, self.stats)
+        loop = asyncio.get_running_loop()
+        try:
+            while True:
+                if self.req.lockstep and self.phase in ("paused", "idle"):
+                    await asyncio.sleep(0.001)  # leave tick k unanswered: the SITL's time stands still
+                    continue
+                sample = await self._next_sample(clock)
+                woke = loop.time()
+                phase = self.phase
+                if sample is None or getattr(sample, "x_p", None) is None:
+                    continue  # the watchdog decides about missing telemetry
+                if self.req.lockstep:
+                    if phase in ("paused", "idle"):
+                        continue  # the phase changed while waiting: answer this tick later
+                    self._answered_ms = int(sample.time_boot_ms)
+                if phase == "control":
+                    if self.k0 is None and self.t0_usec is None:
+                        self._start_control(sample, clock.k if clock else None)
+                    self._control_tick(sample, clock.k if clock else None, woke)
+                elif phase == "takeoff":
+                    self._send_position_target(sample)
+                elif phase == "stream":
+                    self._send(self.safe_sp, sample)
+                self.tick_event.set()
+        except asyncio.CancelledError:
+            raise
+        except BaseException as exc:  # a bug in a controller must not leave the vehicle unattended
+            self._loop_error = exc
+            log.exception("control loop failed")
+            self.request_stop(Trigger("error", f"control loop failed: {exc!r}", "land"), EXIT_ERROR)
+
+    def _start_control(self, sample, k: int | None) -> None:
+        """Scenario t = 0: reset the controller with the state of this tick."""
+        x = position_in_scenario(np.asarray(sample.x_p, float), self.req.scenario)
+        if self.req.lockstep:
+            self.t0_usec = self._tick_usec(sample)
+        else:
+            self.k0 = k
+        assert self.controller is not None
+        self.controller.reset(0.0, x[: self.controller.plant.n])
+        self.note(logging.INFO, "scenario t = 0 (vehicle time %d ms): controller %s takes over",
+                  int(sample.time_boot_ms), getattr(self.controller, "name", "?"))
+
+    async def _watchdog(self) -> None:
+        """Telemetry timeout and link loss, checked every 10 ms of wall time."""
+        while True:
+            await asyncio.sleep(0.01)
+            if self.phase not in ("control", "takeoff") or self.stop_reason is not None:
+                continue
+            trig = check_telemetry(self.source_ages(), self.cfg.safety)
+            if trig is not None:
+                self.request_stop(trig, EXIT_LINK_LOST if self.session.heartbeat_age() > 1.0
+                                  or not self.link_alive() else EXIT_FAILSAFE)
+
+    def link_alive(self) -> bool:
+        """Any message from the autopilot in the last telemetry timeout."""
+        ages = self.telemetry.ages()
+        newest = min((a.local_s for a in ages.values()), default=math.inf)
+        return min(newest, self.session.heartbeat_age()) <= self.cfg.safety.telemetry_timeout_s
+
+    def source_ages(self) -> dict[str, float]:
+        """Age (local s) of the freshest position source and the freshest attitude source."""
+        ages = self.telemetry.ages()
+        since_phase = asyncio.get_running_loop().time() - self.phase_since
+        out = {}
+        for label, names in (("position (LOCAL_POSITION_NED/ODOMETRY)", POSITION_SOURCES),
+                             ("attitude (ATTITUDE/ATTITUDE_QUATERNION/ODOMETRY)", ATTITUDE_SOURCES)):
+            vals = [ages[n].local_s for n in names if n in ages]
+            out[label] = min([*vals, since_phase]) if vals else math.inf
+        return out
+
+    # --- phases ---------------------------------------------------------------------------------
+
+    async def _wait_ticks(self, n: int, timeout: float) -> None:
+        """Wait until the loop has sent *n* more setpoints."""
+        goal = self.ticks + n
+        deadline = asyncio.get_running_loop().time() + timeout
+        while self.ticks < goal:
+            self.tick_event.clear()
+            left = deadline - asyncio.get_running_loop().time()
+            if left <= 0:
+                sent = self.ticks - goal + n
+                raise FlightAbort(EXIT_LINK_LOST, "setpoint stream stalled: no telemetry ticks from the "
+                                  f"autopilot ({sent} of {n} setpoints sent in {timeout:g} s)")
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(self.tick_event.wait(), min(left, 0.1))
+            if self.stop_event.is_set():
+                return
+
+    async def _until_stop(self, coro, timeout: float | None = None):
+        """Run *coro* unless a stop request arrives first (then return None)."""
+        task = asyncio.ensure_future(coro)
+        stop = asyncio.ensure_future(self.stop_event.wait())
+        done, _ = await asyncio.wait({task, stop}, timeout=timeout, return_when=asyncio.FIRST_COMPLETED)
+        stop.cancel()
+        if task in done:
+            return task.result()
+        task.cancel()
+        with contextlib.suppress(asyncio.CancelledError, Exception):
+            await task
+        return None
+
+    async def prepare(self) -> None:
+        """Discover the autopilot, ask for the telemetry streams, wait for a complete state."""
+        cfg = self.cfg
+        try:
+            info = await self.session.wait_autopilot(timeout=cfg.connect_timeout_s)
+        except TimeoutError as exc:
+            raise FlightAbort(EXIT_LINK_LOST, f"no autopilot heartbeat (component 1) on {self.req.url} "
+                              f"within {cfg.connect_timeout_s:g} s: is the autopilot or `quad-sitl` running, "
+                              "and is "
+                              "the URL/port right?") from exc
+        detected = info.flavour if info.flavour in ("px4", "ardupilot") else "px4"
+        self.flavour = detected if cfg.autopilot == "auto" else cfg.autopilot  # type: ignore[assignment]
+        if cfg.autopilot != "auto" and cfg.autopilot != info.flavour:
+            self.note(logging.WARNING, "--autopilot %s, but the heartbeat says %s", cfg.autopilot,
+                      info.flavour)
+        if self.flavour == "ardupilot" and cfg.output == "thrust-torque":
+            raise FlightAbort(EXIT_HANDSHAKE, "ArduPilot takes no thrust+torque setpoint over MAVLink: use "
+                              "--output rates (SET_ATTITUDE_TARGET in GUIDED_NOGPS)")
+        self.note(logging.INFO, "autopilot %d/%d (%s) on %s", info.system, info.component, self.flavour,
+                  self.req.url)
+        for msg_id, hz in ((mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, cfg.telemetry_hz),
+                           (mavlink.MAVLINK_MSG_ID_ATTITUDE, cfg.telemetry_hz),
+                           (mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 5.0)):
+            try:
+                res = await self.session.set_message_interval(msg_id, hz)
+                if res != mavlink.MAV_RESULT_ACCEPTED:
+                    self.note(logging.WARNING, "SET_MESSAGE_INTERVAL %d at %g Hz: %s", msg_id, hz,
+                              handshake.result_name(res))
+            except TimeoutError:
+                self.note(logging.WARNING, "SET_MESSAGE_INTERVAL %d: no ACK", msg_id)
+        deadline = asyncio.get_running_loop().time() + cfg.connect_timeout_s
+        while self.telemetry.sample() is None or self.telemetry.x_p is None:
+            if asyncio.get_running_loop().time() > deadline:
+                raise FlightAbort(EXIT_LINK_LOST, "the autopilot sends no LOCAL_POSITION_NED/ODOMETRY + "
+                                  "ATTITUDE: a local position estimate is needed to fly offboard")
+            await asyncio.sleep(0.02)
+        x = self.telemetry.x_p
+        if cfg.heading == "current":
+            self.heading_rad = float(x[5])
+        self.controller = self.controller_factory(cfg, self.params, self.heading_rad)
+        plant_kind = self.controller.plant.kind
+        meta = {
+            "source": "fly", "scenario": self.req.scenario.name, "controller": cfg.controller,
+            "plant_kind": plant_kind, "rate_hz": cfg.rate_hz, "duration_s": self.req.duration,
+            "metric_spec": metric_spec(self.req.scenario).as_dict(), "url": self.req.url,
+            "lockstep": self.req.lockstep, "output": cfg.output, "autopilot": self.flavour,
+        }
+        log_path = self.req.log_dir / "controller_log.csv" if self.req.log_dir else None
+        names = RATE_INPUT_NAMES if plant_kind == "rates" else INPUT_NAMES
+        self.recorder = TickRecorder(meta, names, log_path)
+        if abs(1.0 / self.controller.period_s - cfg.rate_hz) > 1e-6 * cfg.rate_hz:
+            raise FlightAbort(EXIT_ERROR, f"controller period {self.controller.period_s} s does not match "
+                              f"--rate {cfg.rate_hz:g} Hz")
+        if -x[2] < cfg.takeoff.ground_altitude_m:
+            if self.flavour != "px4":
+                raise FlightAbort(EXIT_HANDSHAKE, "the vehicle is on the ground: take off to the scenario "
+                                  "origin (e.g. GUIDED takeoff) before flying offboard on ArduPilot")
+            self.phase = "takeoff"
+            self.note(logging.INFO, "on the ground (altitude %.2f m): will climb to the scenario origin "
+                      "first", -x[2])
+
+    async def engage(self) -> None:
+        """Stream, switch to OFFBOARD/GUIDED_NOGPS and arm (confirmed in the heartbeat)."""
+        takeoff = self.phase == "takeoff"
+        stream_ticks = int(math.ceil(self.cfg.prearm_stream_s * self.cfg.rate_hz))
+        self.note(logging.INFO, "streaming %s setpoints for %.1f s before %s",
+                  "position" if takeoff else "safe", self.cfg.prearm_stream_s,
+                  handshake.offboard_mode(self.flavour).name)
+        await self._wait_ticks(stream_ticks, timeout=max(5.0, 3 * self.cfg.prearm_stream_s))
+        if self.stop_event.is_set():
+            return
+        if self.req.lockstep:
+            self.phase = "paused"  # vehicle time stands still while the commands go
+        try:
+            await self._until_stop(handshake.engage(self.session, self.flavour, self.cfg.confirm_timeout_s))
+        except handshake.HandshakeError as exc:
+            self.phase = "stream"
+            raise FlightAbort(EXIT_HANDSHAKE, f"handshake failed: {exc}") from exc
+        except TimeoutError as exc:
+            raise FlightAbort(EXIT_LINK_LOST, "handshake failed: the autopilot did not answer "
+                              f"({exc or 'no COMMAND_ACK'})") from exc
+        if self.stop_event.is_set():
+            return
+        self.note(logging.INFO, "armed and in %s (heartbeat)", handshake.offboard_mode(self.flavour).name)
+        if takeoff:
+            self.phase = "takeoff"
+            await self._until_stop(self._climb())
+        if not self.stop_event.is_set():
+            self.phase = "control"
+
+    async def _climb(self) -> None:
+        cfg = self.cfg.takeoff
+        deadline = asyncio.get_running_loop().time() + cfg.timeout_s
+        settled_since = None
+        while True:
+            await asyncio.sleep(0.05)
+            x = self.telemetry.x_p
+            now = asyncio.get_running_loop().time()
+            near = x is not None and np.linalg.norm(x[0:3] - self.origin) < cfg.tolerance_m \
+                and np.linalg.norm(x[6:9]) < cfg.settle_speed_m_s
+            settled_since = (settled_since or now) if near else None
+            if settled_since is not None and now - settled_since > 1.0:
+                self.note(logging.INFO, "at the scenario origin: take-off done")
+                return
+            if now > deadline:
+                raise FlightAbort(EXIT_FAILSAFE, f"take-off did not reach the scenario origin within "
+                                  f"{cfg.timeout_s:g} s")
+
+    async def fly(self) -> None:
+        """Run until the scenario is done or a stop is requested."""
+        await self._until_stop(self.control_done.wait())
+
+    async def hand_back(self, action: handshake.HandBack) -> bool:
+        """Hold or land, confirmed in the heartbeat (safe setpoints stream meanwhile)."""
+        if self.phase in ("control", "takeoff", "paused"):
+            self.phase = "stream"
+        hb = self.session.heartbeat
+        offboard = handshake.in_mode(hb, handshake.offboard_mode(self.flavour), self.flavour)
+        if self.session.target is None or (not hb.armed and not offboard):
+            return True
+        ok = await handshake.hand_back(self.session, self.flavour, action, self.cfg.confirm_timeout_s)
+        if ok:
+            self.note(logging.INFO, "handed back: %s confirmed in the heartbeat", action)
+        else:
+            self.note(logging.ERROR, "hand-back (%s) NOT confirmed by the autopilot", action)
+        if not self.req.lockstep:
+            self.phase = "idle"  # in lockstep the loop keeps ticking so the autopilot's own mode flies
+        return ok
+
+    async def land_and_disarm(self) -> None:
+        """After a confirmed land: wait for touchdown, then disarm (unless the autopilot did)."""
+        deadline = asyncio.get_running_loop().time() + self.cfg.land_timeout_s
+        while self.session.heartbeat.armed:
+            if getattr(self.telemetry, "landed_state", "undefined") == "on_ground":
+                with contextlib.suppress(handshake.HandshakeError, TimeoutError):
+                    await handshake.arm(self.session, False, confirm_timeout=self.cfg.confirm_timeout_s)
+                break
+            if asyncio.get_running_loop().time() > deadline:
+                self.note(logging.WARNING, "not landed within %g s; left armed in LAND",
+                          self.cfg.land_timeout_s)
+                return
+            await asyncio.sleep(0.05)
+        self.note(logging.INFO, "landed and disarmed")
+
+    def result(self, code: int, message: str, confirmed: bool | None) -> FlightResult:
+        timing = self.stats.summary_ms()
+        if self.req.lockstep:  # no wall-clock deadlines in lockstep: the figure is the compute time
+            timing["loop_jitter_p99_ms"] = timing["compute_p99_ms"]
+        lat = self.session.latency
+        fs = self.stop_reason if self.stop_reason is not None and self.stop_reason.kind != "pilot" else None
+        summary = {"diverged": self.divergence is not None, "divergence": self.divergence,
+                   "failsafe": fs.describe() if fs else None, "exit_code": code, "message": message,
+                   "t_end_s": self.recorder.t[-1] if self.recorder and len(self.recorder) else 0.0}
+        if self.recorder is not None:
+            record = self.recorder.record(summary)
+            self.recorder.close(summary)
+            metrics = compute_metrics(record) if len(record) else {
+                "scenario": self.req.scenario.name, "controller": self.cfg.controller, "diverged": False}
+        else:
+            record, metrics = None, {"scenario": self.req.scenario.name, "controller": self.cfg.controller,
+                                     "diverged": False}
+        return FlightResult(
+            exit_code=code, message=message, record=record, metrics=metrics, failsafe=fs,
+            failsafe_time_unix=self.failsafe_time_unix, timing=timing,
+            link_latency_ms={"timesync_latency_ms_p50": lat.latency_ms_p50,
+                             "timesync_latency_ms_p99": lat.latency_ms_p99},
+            hand_back_confirmed=confirmed, completed=self.control_done.is_set() and self.stop_reason is None)
+
+    async def run(self) -> FlightResult:
+        """prepare -> engage -> fly -> hand back (-> land, disarm); every exit hands the vehicle back."""
+        remove_listener = self.session.add_listener(self._on_message)
+        loop_task = asyncio.create_task(self._loop(), name="control-loop")
+        watchdog = asyncio.create_task(self._watchdog(), name="watchdog")
+        confirmed: bool | None = None
+        code, message = EXIT_OK, "flight completed"
+        try:
+            await self.prepare()
+            await self.engage()
+            if not self.stop_event.is_set():
+                await self.fly()
+            if self.stop_reason is None:
+                action = self.cfg.end_action
+                confirmed = await self.hand_back(action)
+                if confirmed and action == "land" and self.cfg.disarm_after_land:
+                    await self.land_and_disarm()
+                if not confirmed:
+                    code = EXIT_FAILSAFE
+                    message = f"scenario flown, but the {action} hand-back was not confirmed"
+            else:
+                trig = self.stop_reason
+                confirmed = await self.hand_back(trig.action if trig.action != "warn" else "hold")
+                code = self.stop_code
+                if code == EXIT_LINK_LOST or (not confirmed and not self.link_alive()):
+                    code = EXIT_LINK_LOST
+                    message = (f"link to the autopilot lost: {trig.cause}; {trig.action} could not be "
+                               "confirmed")
+                elif trig.kind == "pilot":
+                    message = f"stopped by the pilot ({trig.cause}): {trig.action}" + \
+                        (" confirmed" if confirmed else " NOT confirmed")
+                else:
+                    message = f"failsafe {trig.describe()}" + ("" if confirmed else " (NOT confirmed)")
+        except FlightAbort as exc:
+            code, message = exc.code, str(exc)
+            if self.stop_reason is not None and exc.code != EXIT_HANDSHAKE:
+                code = self.stop_code or exc.code
+            with contextlib.suppress(Exception):
+                if self.session.target is not None and self.session.autopilot_alive(1.0):
+                    confirmed = await self.hand_back("land" if self.session.heartbeat.armed else "hold")
+        finally:
+            if self._loop_error is not None and code == EXIT_OK:
+                code, message = EXIT_ERROR, f"control loop failed: {self._loop_error!r}"
+            for task in (loop_task, watchdog):
+                task.cancel()
+            for task in (loop_task, watchdog):
+                with contextlib.suppress(asyncio.CancelledError):
+                    await task
+            remove_listener()
+        self.note(logging.INFO if code == EXIT_OK else logging.ERROR, "%s (exit %d)", message, code)
+        return self.result(code, message, confirmed)
+
+
+def install_signal_handlers(runner: FlightRunner) -> Callable[[], None]:
+    """SIGINT / SIGTERM -> land, confirmed, then exit 130 / 143 (never silent in offboard)."""
+    loop = asyncio.get_running_loop()
+
+    def handler(signum: int) -> None:
+        name = signal.Signals(signum).name
+        if runner.stop_reason is not None:
+            return
+        runner.request_stop(Trigger("signal", f"{name} received", "land"),
+                            EXIT_SIGINT if signum == signal.SIGINT else EXIT_SIGTERM)
+
+    installed = []
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        with contextlib.suppress(NotImplementedError, RuntimeError):
+            loop.add_signal_handler(sig, handler, sig)
+            installed.append(sig)
+
+    def remove() -> None:
+        for sig in installed:
+            loop.remove_signal_handler(sig)
+    return remove
+
+
+def result_json(result: FlightResult, req: FlyRequest) -> dict[str, Any]:
+    """The ``fly --json`` document: the simulate metric keys + loop/latency figures + failsafe."""
+    def clean(v: Any) -> Any:
+        if isinstance(v, float) and not math.isfinite(v):
+            return None
+        if isinstance(v, np.generic):
+            return clean(v.item())
+        return v
+    doc = {k: clean(v) for k, v in result.metrics.items()}
+    doc.update({
+        "loop_jitter_p99_ms": clean(result.timing.get("loop_jitter_p99_ms", math.nan)),
+        "latency_p50_ms": clean(result.timing.get("latency_p50_ms", math.nan)),
+        "latency_p99_ms": clean(result.timing.get("latency_p99_ms", math.nan)),
+        "failsafe": result.failsafe.describe() if result.failsafe else None,
+        "failsafe_kind": result.failsafe.kind if result.failsafe else None,
+        "stop_time_unix": result.failsafe_time_unix,
+        "exit_code": result.exit_code,
+        "message": result.message,
+        "completed": result.completed,
+        "hand_back_confirmed": result.hand_back_confirmed,
+        "lockstep": req.lockstep,
+        "output": req.cfg.output,
+        "rate_hz": req.cfg.rate_hz,
+        "ticks": len(result.record) if result.record is not None else 0,
+        "timing": {k: clean(v) for k, v in result.timing.items()},
+        "link_latency": {k: clean(v) for k, v in result.link_latency_ms.items()},
+    })
+    return doc
+
+
+def write_json(path: str | Path, doc: dict[str, Any]) -> None:
+    """Write *doc* to *path* (``-`` = stdout)."""
+    text = json.dumps(doc, indent=2, sort_keys=False)
+    if str(path) == "-":
+        print(text, flush=True)
+    else:
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        Path(path).write_text(text + "\n")
