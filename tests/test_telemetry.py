@@ -1,0 +1,200 @@
+"""TelemetryState: x_p assembly, Euler-rate conversion, ODOMETRY frames, ticks, staleness."""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import math
+import time
+
+import numpy as np
+import pytest
+from link_peer import STATE, finish_peer, start_peer
+from pymavlink.dialects.v20 import common as mavlink
+
+from quad_offboard.link import AutopilotSession, MavlinkConnection, TelemetryState, quaternion_to_euler
+from quad_offboard.vehicle import euler_rates_to_body_rates
+
+S = STATE
+PHI, THETA, PSI = S["roll"], S["pitch"], S["yaw"]
+PQR = np.array([S["p"], S["q"], S["r"]])
+POS = np.array([S["x"], S["y"], S["z"]])
+VEL = np.array([S["vx"], S["vy"], S["vz"]])
+
+
+def expected_x_p() -> np.ndarray:
+    """x_p of the known state; Euler rates written out from the ZYX kinematics (independent of the app)."""
+    p, q, r = PQR
+    phid = p + (q * math.sin(PHI) + r * math.cos(PHI)) * math.tan(THETA)
+    thetad = q * math.cos(PHI) - r * math.sin(PHI)
+    psid = (q * math.sin(PHI) + r * math.cos(PHI)) / math.cos(THETA)
+    return np.concatenate([POS, [PHI, THETA, PSI], VEL, [phid, thetad, psid]])
+
+
+def quat_wxyz(roll: float, pitch: float, yaw: float) -> list[float]:
+    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
+    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
+    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
+    return [cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
+            cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy]
+
+
+class Feed:
+    """Encodes real MAVLink frames from sysid 1 / compid 1 and hands the parsed messages over."""
+
+    def __init__(self) -> None:
+        self.enc = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+        self.dec = mavlink.MAVLink(None)
+        self.conn = MavlinkConnection("udpin://127.0.0.1:0")  # not opened: only its listener list is used
+        self.tel = TelemetryState(self.conn, source_id=(1, 1))
+
+    def send(self, msg, now: float | None = None) -> None:
+        (parsed,) = self.dec.parse_buffer(msg.pack(self.enc))
+        self.tel.handle(parsed, now=now)
+
+    def local(self, tb: int, now: float | None = None) -> None:
+        self.send(self.enc.local_position_ned_encode(tb, *POS, *VEL), now)
+
+    def attitude(self, tb: int, now: float | None = None) -> None:
+        self.send(self.enc.attitude_encode(tb, PHI, THETA, PSI, *PQR), now)
+
+
+def test_x_p_from_local_position_and_attitude() -> None:
+    f = Feed()
+    f.local(100)
+    assert f.tel.x_p is None and not f.tel.fresh()
+    f.attitude(100)
+    np.testing.assert_allclose(f.tel.x_p, expected_x_p(), atol=1e-6)
+    # and back through the inverse map: the Euler rates reproduce the body rates
+    x = f.tel.x_p
+    np.testing.assert_allclose(euler_rates_to_body_rates(x[3], x[4], x[9:12]), PQR, atol=1e-6)
+    assert f.tel.position_source == "LOCAL_POSITION_NED" and f.tel.attitude_source == "ATTITUDE"
+
+
+def test_x_p_from_attitude_quaternion() -> None:
+    f = Feed()
+    f.local(5)
+    f.send(f.enc.attitude_quaternion_encode(5, *quat_wxyz(PHI, THETA, PSI), *PQR))
+    np.testing.assert_allclose(f.tel.x_p, expected_x_p(), atol=1e-6)
+    np.testing.assert_allclose(quaternion_to_euler([1, 0, 0, 0]), [0, 0, 0], atol=1e-12)
+
+
+def test_odometry_body_velocity_rotated_to_ned() -> None:
+    f = Feed()
+    c, s = math.cos(PSI), math.sin(PSI)
+    # level attitude with yaw psi: body velocity (1, 0, 0) is NED (cos psi, sin psi, 0)
+    q = quat_wxyz(0.0, 0.0, PSI)
+    f.send(f.enc.odometry_encode(2_000_000, mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_BODY_FRD,
+                                 *POS, q, 1.0, 0.0, 0.0, *PQR, [math.nan] * 21, [math.nan] * 21, 0, 0, 0))
+    x = f.tel.x_p
+    np.testing.assert_allclose(x[6:9], [c, s, 0.0], atol=1e-6)
+    np.testing.assert_allclose(x[3:6], [0.0, 0.0, PSI], atol=1e-6)
+    assert f.tel.last_tick is not None and f.tel.last_tick.time_boot_ms == 2000  # ODOMETRY is a whole tick
+    # twist already in LOCAL_NED is taken as is
+    f.send(f.enc.odometry_encode(2_010_000, mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_LOCAL_NED,
+                                 *POS, q, 1.0, 0.0, 0.0, *PQR, [math.nan] * 21, [math.nan] * 21, 0, 0, 0))
+    np.testing.assert_allclose(f.tel.x_p[6:9], [1.0, 0.0, 0.0], atol=1e-6)
+
+
+def test_odometry_unknown_frame_rejected_and_counted(caplog: pytest.LogCaptureFixture) -> None:
+    f = Feed()
+    with caplog.at_level(logging.WARNING):
+        for k in range(3):
+            f.send(f.enc.odometry_encode(k * 1000, mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_FRAME_BODY_FRD,
+                                         *POS, [1, 0, 0, 0], 0, 0, 0, 0, 0, 0, [0.0] * 21, [0.0] * 21,
+                                         0, 0, 0))
+    assert f.tel.x_p is None
+    assert f.tel.rejected[(mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_FRAME_BODY_FRD)] == 3
+    warnings = [r for r in caplog.records if "ODOMETRY" in r.getMessage()]
+    assert len(warnings) == 1 and "MAV_FRAME_LOCAL_NED" in warnings[0].getMessage()
+
+
+def test_complete_tick_needs_equal_time_boot_ms() -> None:
+    async def main() -> None:
+        f = Feed()
+        waiter = asyncio.ensure_future(f.tel.next_tick(timeout=2.0))
+        await asyncio.sleep(0)
+        f.attitude(100)
+        f.local(96)  # an older position: no tick yet
+        await asyncio.sleep(0)
+        assert not waiter.done()
+        f.local(100)
+        sample = await waiter
+        assert sample.time_boot_ms == 100 and sample.complete_tick
+        f.local(104)
+        assert f.tel.last_tick.time_boot_ms == 100
+        f.attitude(104)
+        assert f.tel.ticks == 2
+        # lockstep: "tick after 100 arrived" is already true and returns at once
+        assert (await f.tel.next_tick(timeout=0.1, after_ms=100)).time_boot_ms == 104
+        with pytest.raises(asyncio.TimeoutError):
+            await f.tel.next_tick(timeout=0.05, after_ms=104)
+
+    asyncio.run(asyncio.wait_for(main(), 10))
+
+
+def test_staleness_in_local_and_vehicle_time() -> None:
+    f = Feed()
+    f.local(1000, now=10.0)
+    f.attitude(1400, now=10.0)
+    ages = f.tel.ages(now=10.2)
+    assert ages["LOCAL_POSITION_NED"].vehicle_s == pytest.approx(0.4)
+    assert ages["ATTITUDE"].vehicle_s == pytest.approx(0.0)
+    assert ages["ATTITUDE"].local_s == pytest.approx(0.2)
+    assert not f.tel.fresh(0.3, now=10.2)  # position lags the vehicle clock by 0.4 s
+    assert f.tel.fresh(0.5, now=10.2)
+    assert not f.tel.fresh(0.5, now=10.6)  # nothing new locally for 0.6 s
+    assert f.tel.age(now=10.6) == pytest.approx(0.6)
+
+
+def test_landed_state() -> None:
+    f = Feed()
+    assert f.tel.landed_state == "undefined"
+    f.send(f.enc.extended_sys_state_encode(0, mavlink.MAV_LANDED_STATE_IN_AIR))
+    assert f.tel.landed_state == "in_air"
+    f.send(f.enc.extended_sys_state_encode(0, mavlink.MAV_LANDED_STATE_ON_GROUND))
+    assert f.tel.landed_state == "on_ground"
+
+
+def test_other_sources_filtered() -> None:
+    f = Feed()
+    other = mavlink.MAVLink(None, srcSystem=2, srcComponent=1)
+    (msg,) = f.dec.parse_buffer(other.attitude_encode(1, 1, 1, 1, 0, 0, 0).pack(other))
+    for listener in f.conn._listeners:
+        listener(msg)
+    assert f.tel.counts["ATTITUDE"] == 0
+
+
+# ----------------------------------------------------------------- over the wire
+@pytest.mark.parametrize("kind", ["local", "quat", "odometry"])
+def test_telemetry_over_udp_matches_known_state(kind: str) -> None:
+    async def main() -> None:
+        async with MavlinkConnection.open("udpin://127.0.0.1:0") as conn:
+            proc, _ = await start_peer(f"udpout:127.0.0.1:{conn.local_address[1]}", "--telemetry", kind,
+                                       "--distractors", "--freeze-after", "1.0", duration=2.0)
+            try:
+                async with AutopilotSession(conn, timesync_hz=0) as session:
+                    tel = TelemetryState(session)
+                    await session.wait_autopilot(timeout=10.0)
+                    first = await tel.next_tick(timeout=2.0)
+                    second = await tel.next_tick(timeout=2.0)
+                    assert second.time_boot_ms > first.time_boot_ms
+                    np.testing.assert_allclose(second.x_p, expected_x_p(), atol=1e-5)
+                    assert tel.fresh(0.3)
+                    assert tel.landed_state == "on_ground"
+                    # the peer freezes its telemetry at 1.0 s: detected within 0.3 s + a tick
+                    while tel.fresh(0.3):
+                        await asyncio.sleep(0.01)
+                    stale_at = time.monotonic()
+                    assert 0.3 <= stale_at - tel.sample().time_local < 0.45
+                    ages = tel.ages()
+                    assert min(a.local_s for n, a in ages.items() if n != "EXTENDED_SYS_STATE") > 0.3
+                    assert not tel.fresh(0.3)
+                    tel.close()
+                await finish_peer(proc)
+            finally:
+                if proc.returncode is None:
+                    proc.kill()
+                    await proc.wait()
+
+    asyncio.run(asyncio.wait_for(main(), 30))
