@@ -84,15 +84,19 @@ def quadrotor_plant(p: VehicleParams, op: OperatingPoint | None = None) -> Linea
     )
 
 
-def rate_plant(p: VehicleParams, psi: float = 0.0, phi: float = 0.0, theta: float = 0.0) -> LinearPlant:
+def rate_plant(p: VehicleParams, psi: float = 0.0, phi: float = 0.0, theta: float = 0.0,
+               thrust: float | None = None,
+               body_rates: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> LinearPlant:
     """The body-rate plant (states without body rates, u = [F_z, p, q, r]) at a level/tilted attitude.
 
     Its interactor degrees are [2, 3, 3, 1]: the autopilot's rate loop removes one integrator from
-    x and y and the angular-acceleration stage from psi.
+    x and y and the angular-acceleration stage from psi. ``thrust`` is F_z (N, negative up; default
+    the trim thrust at (phi, theta)) and ``body_rates`` the operating p, q, r (rad/s).
     """
     x_hat = np.zeros(9)
     x_hat[3:6] = (phi, theta, psi)
-    u_hat = np.array([trim_thrust(p, phi, theta), 0.0, 0.0, 0.0])
+    fz = trim_thrust(p, phi, theta) if thrust is None else float(thrust)
+    u_hat = np.array([fz, *body_rates], dtype=float)
     A, B = linearise_rate_plant(p, x_hat, u_hat)
     return LinearPlant(
         A=A, B=B, C=output_matrix(OUTPUT_INDICES, 9), x_hat=x_hat, u_hat=u_hat,
