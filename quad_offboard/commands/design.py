@@ -109,7 +109,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="thrust-torque: u = [F_z, M_x, M_y, M_z] (eq. 9-16); rates: u = [F_z, p, q, r] "
                         "behind an autopilot's rate loop")
     parser.add_argument("--poles", type=parse_numbers("--poles", negative=True), default=[-2.0], metavar="P",
-                        help="reference-model pole for every row, or one per output (default -2, eq. 54-55)")
+                        help="reference-model pole for every row, or one per output as --poles=-1,-2,-2,-1 "
+                        "(default -2, eq. 54-55)")
     parser.add_argument("--gamma", type=parse_numbers("--gamma", positive=True), default=None, metavar="G",
                         help="free LDS gains gamma_i of eq. 18, one or one per row (default |k_pi|, §4.2)")
     parser.add_argument("--matching-pole", type=parse_numbers("--matching-pole", negative=True),
