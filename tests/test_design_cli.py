@@ -20,7 +20,8 @@ def test_json_paper_design(capsys):
     rc, data, _ = run_json(capsys)
     assert rc == 0
     for key in ("interactor_degrees", "high_frequency_gain", "high_frequency_gain_det",
-                "leading_principal_minors", "Kx", "Kr", "closed_loop_poles", "checks", "lds", "matching_residual", "transmission_zeros"):
+                "leading_principal_minors", "Kx", "Kr", "closed_loop_poles", "checks", "lds",
+                "matching_residual", "transmission_zeros"):
         assert key in data, key
     assert data["interactor_degrees"] == [2, 4, 4, 2]
     np.testing.assert_allclose(data["high_frequency_gain"], np.diag([1 / 0.6, 490, -490, 20]), atol=1e-12)
