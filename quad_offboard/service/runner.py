@@ -713,13 +713,16 @@ def install_signal_handlers(runner: FlightRunner) -> Callable[[], None]:
 
     installed = []
     for sig in (signal.SIGINT, signal.SIGTERM):
-        with contextlib.suppress(NotImplementedError, RuntimeError):
+        with contextlib.suppress(NotImplementedError, RuntimeError, ValueError):
+            previous = signal.getsignal(sig)
             loop.add_signal_handler(sig, handler, sig)
-            installed.append(sig)
+            installed.append((sig, previous))
 
     def remove() -> None:
-        for sig in installed:
+        for sig, previous in installed:
             loop.remove_signal_handler(sig)
+            with contextlib.suppress(TypeError, ValueError):
+                signal.signal(sig, previous)
     return remove
 
 

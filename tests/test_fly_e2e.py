@@ -1,0 +1,195 @@
+"""End to end: ``quad-offboard fly`` against the bundled SITL, both real processes on loopback UDP.
+
+The SITL runs in lockstep (docs/lockstep.md) so a 12-20 s scenario takes a few wall seconds; the app
+binds a free port (udpin://127.0.0.1:PORT) and the SITL is told to send there. Each test bounds its
+processes with timeouts and kills them on every exit.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from quad_offboard.logs.controller_log import read_controller_log
+from quad_offboard.service.sitl_process import SitlProcess, start_sitl
+
+FLY_TIMEOUT_S = 90.0
+
+
+def fly_command(sitl: SitlProcess, scenario: str, tmp: Path, *extra: str) -> list[str]:
+    return [sys.executable, "-m", "quad_offboard", "fly", "--connect", sitl.url, "--scenario", scenario,
+            "--lockstep", "--headless", "--end", "hold", "--log", str(tmp / "log"),
+            "--json", str(tmp / "fly.json"), *extra]
+
+
+def run_fly(sitl: SitlProcess, scenario: str, tmp: Path,
+            *extra: str) -> tuple[subprocess.CompletedProcess, dict]:
+    proc = subprocess.run(fly_command(sitl, scenario, tmp, *extra), capture_output=True, text=True,
+                          timeout=FLY_TIMEOUT_S, stdin=subprocess.DEVNULL)
+    doc = json.loads((tmp / "fly.json").read_text()) if (tmp / "fly.json").exists() else {}
+    return proc, doc
+
+
+def simulate_metrics(scenario: str, controller: str = "recommended",
+                     plant_kind: str = "thrust-torque") -> dict:
+    """The in-process simulation of the same scenario with the same controller preset."""
+    import math as _m
+
+    from quad_offboard.control.factory import build_controller
+    from quad_offboard.metrics import compute_metrics
+    from quad_offboard.scenario import load_scenario
+    from quad_offboard.sim.closed_loop import simulate
+    from quad_offboard.vehicle.params import load_vehicle
+
+    sc = load_scenario(scenario)
+    est = load_vehicle(sc.truth.vehicle)
+    ctrl = build_controller(controller, est, plant_kind=plant_kind, heading_rad=_m.radians(sc.heading_deg),
+                            rate_hz=250.0)
+    return compute_metrics(simulate(sc, ctrl, estimated=est))
+
+
+def assert_metrics_agree(fly: dict, sim: dict) -> None:
+    """Every simulate metric within 5 % or 0.2 mm (whichever is larger)."""
+    numeric = {k: v for k, v in sim.items() if isinstance(v, float) or v is None}
+    assert numeric, sim
+    bad = []
+    for key, ref in numeric.items():
+        got = fly.get(key)
+        if ref is None or got is None:
+            if ref is not got:
+                bad.append(f"{key}: fly {got} vs simulate {ref}")
+            continue
+        if abs(got - ref) > max(0.05 * abs(ref), 2e-4):
+            bad.append(f"{key}: fly {got:.6g} vs simulate {ref:.6g}")
+    assert not bad, "; ".join(bad)
+
+
+@pytest.fixture
+def sitl_factory(tmp_path):
+    started: list[SitlProcess] = []
+
+    def start(scenario: str, lockstep: bool = True, extra: tuple[str, ...] = ()) -> SitlProcess:
+        log = tmp_path / f"sitl{len(started)}.log"
+        sitl = start_sitl(scenario, lockstep=lockstep, extra=extra, log_path=log)
+        started.append(sitl)
+        return sitl
+
+    yield start
+    for s in started:
+        s.stop()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("scenario", ["elevation", "circle"])
+def test_lockstep_flight_matches_simulate(scenario, sitl_factory, tmp_path):
+    sitl = sitl_factory(scenario)
+    proc, doc = run_fly(sitl, scenario, tmp_path)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert doc["failsafe"] is None and doc["completed"] and doc["hand_back_confirmed"]
+    for key in ("loop_jitter_p99_ms", "latency_p50_ms", "latency_p99_ms", "failsafe", "scenario", "diverged"):
+        assert key in doc
+    assert doc["latency_p99_ms"] < 50.0
+    assert_metrics_agree(doc, simulate_metrics(scenario))
+    # the logs: controller log readable with one row per tick, the .tlog opens with pymavlink's reader
+    rec = read_controller_log(tmp_path / "log" / "controller_log.csv")
+    assert len(rec) == doc["ticks"] and rec.summary.get("failsafe") is None
+    assert rec.t[1] - rec.t[0] == pytest.approx(0.004)
+    dump = subprocess.run([sys.executable, "-m", "pymavlink.tools.mavlogdump", "--types", "HEARTBEAT",
+                           str(tmp_path / "log" / "flight.tlog")], capture_output=True, text=True, timeout=60)
+    if dump.returncode != 0:  # older pymavlink: the tool is a script, not a module
+        pytest.fail(dump.stderr[-1000:])
+    assert "HEARTBEAT" in dump.stdout
+
+
+@pytest.mark.slow
+def test_rates_output_flies_circle_on_the_sitl_rate_loop(sitl_factory, tmp_path):
+    results = {}
+    for controller in ("recommended", "fixed"):
+        sitl = sitl_factory("circle")
+        out = tmp_path / controller
+        out.mkdir()
+        proc, doc = run_fly(sitl, "circle", out, "--output", "rates", "--controller", controller)
+        assert proc.returncode == 0, proc.stderr[-3000:]
+        assert doc["output"] == "rates" and doc["failsafe"] is None
+        results[controller] = doc["rms_error_last4s_m"]
+    print(f"rates output, circle RMS over the last 4 s: recommended {results['recommended'] * 1e3:.3f} mm, "
+          f"fixed {results['fixed'] * 1e3:.3f} mm")
+    assert results["recommended"] < 0.05
+    assert math.isfinite(results["fixed"])
+
+
+def _wait_rows(path: Path, rows: int, timeout: float, proc: subprocess.Popen) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if path.exists() and path.read_text().count("\n") > rows:
+            return
+        if proc.poll() is not None:
+            pytest.fail(f"fly exited early: {proc.communicate()[1][-2000:]}")
+        time.sleep(0.02)
+    pytest.fail(f"no {rows} controller-log rows within {timeout} s")
+
+
+@pytest.mark.slow
+def test_sitl_killed_mid_flight_is_detected_within_half_a_second(sitl_factory, tmp_path):
+    sitl = sitl_factory("circle")
+    fly = subprocess.Popen(fly_command(sitl, "circle", tmp_path), stdout=subprocess.PIPE,
+                           stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL)
+    try:
+        _wait_rows(tmp_path / "log" / "controller_log.csv", 300, 60, fly)
+        t_kill = time.time()
+        os.kill(sitl.proc.pid, signal.SIGKILL)
+        _, err = fly.communicate(timeout=30)
+    finally:
+        if fly.poll() is None:
+            fly.kill()
+    assert fly.returncode == 4, err[-2000:]
+    assert "link to the autopilot lost" in err and "telemetry timeout" in err
+    doc = json.loads((tmp_path / "fly.json").read_text())
+    assert doc["failsafe_kind"] == "telemetry"
+    assert doc["stop_time_unix"] - t_kill < 0.5
+    rec = read_controller_log(tmp_path / "log" / "controller_log.csv")  # complete: summary written
+    assert rec.summary["failsafe"].startswith("telemetry") and len(rec) == doc["ticks"] >= 300
+    assert "telemetry timeout" in (tmp_path / "log" / "fly.log").read_text()
+
+
+@pytest.mark.slow
+def test_frozen_telemetry_makes_the_supervisor_land(sitl_factory, tmp_path):
+    sitl = sitl_factory("circle")
+    fly = subprocess.Popen(fly_command(sitl, "circle", tmp_path), stdout=subprocess.PIPE,
+                           stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL)
+    try:
+        _wait_rows(tmp_path / "log" / "controller_log.csv", 300, 60, fly)
+        os.kill(sitl.proc.pid, signal.SIGSTOP)  # the autopilot freezes: no telemetry, no answers
+        time.sleep(0.8)
+        os.kill(sitl.proc.pid, signal.SIGCONT)
+        _, err = fly.communicate(timeout=30)
+    finally:
+        if fly.poll() is None:
+            fly.kill()
+        os.kill(sitl.proc.pid, signal.SIGCONT)
+    doc = json.loads((tmp_path / "fly.json").read_text())
+    assert fly.returncode == 3, err[-2000:]
+    assert doc["failsafe_kind"] == "telemetry" and doc["hand_back_confirmed"] is True
+    assert "LAND confirmed" in (tmp_path / "log" / "fly.log").read_text() or "land confirmed" in \
+        (tmp_path / "log" / "fly.log").read_text()
+
+
+@pytest.mark.slow
+def test_geofence_breach_commands_hold(sitl_factory, tmp_path):
+    cfg = tmp_path / "tight.yaml"
+    cfg.write_text("safety:\n  geofence_half_extent_m: [2.0, 0.3]\n")
+    sitl = sitl_factory("circle")
+    proc, doc = run_fly(sitl, "circle", tmp_path, "--config", str(cfg))
+    assert proc.returncode == 3, proc.stderr[-2000:]
+    assert doc["failsafe_kind"] == "geofence" and "east +0.3" in doc["failsafe"]
+    assert doc["hand_back_confirmed"] is True
+    assert "hold" in doc["failsafe"]
+    assert "mode HOLD confirmed" in (tmp_path / "log" / "fly.log").read_text()
