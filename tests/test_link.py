@@ -299,3 +299,32 @@ def test_tlog_readable_by_pymavlink_and_mavlogdump(tmp_path: Path) -> None:
     lines = [ln for ln in out.stdout.splitlines() if "HEARTBEAT" in ln]
     assert len(lines) == counts[("HEARTBEAT", 191)] + counts[("HEARTBEAT", 1)]
     assert any("'type' : 18" in ln or "type : 18" in ln for ln in lines)
+
+
+def test_tcp_reconnects_after_the_peer_restarts() -> None:
+    async def main() -> None:
+        proc1, port = await start_peer("tcpin:127.0.0.1:0", duration=1.0)
+        try:
+            async with MavlinkConnection.open(f"tcp://127.0.0.1:{port}") as conn:
+                async with AutopilotSession(conn, heartbeat_hz=10.0, timesync_hz=0) as session:
+                    await session.wait_autopilot(timeout=10.0)
+                    first = await finish_peer(proc1)
+                    assert first["received"]["HEARTBEAT"] >= 3
+                    await asyncio.sleep(0.3)
+                    assert conn.stats.tx_dropped > 0 and conn.stats.reconnects == 0  # down: sends counted
+                    async with peer(f"tcpin:127.0.0.1:{port}", duration=1.2) as (proc2, _):
+                        for _ in range(100):
+                            if conn.stats.reconnects:
+                                break
+                            await asyncio.sleep(0.05)
+                        assert conn.stats.reconnects == 1
+                        before = session.heartbeat.count
+                        await session.wait_for(lambda h: h.count > before, timeout=2.0)
+                        second = await finish_peer(proc2)
+            assert second["received"]["HEARTBEAT"] >= 3
+        finally:
+            if proc1.returncode is None:
+                proc1.kill()
+                await proc1.wait()
+
+    run(main())
