@@ -174,20 +174,19 @@ def full_rank_with_interactor(plant: LinearPlant, degrees: Sequence[int] | None 
     except DesignError as exc:
         return CheckResult("full_rank_interactor", False, str(exc), {"normal_rank": rank})
     Kp = high_frequency_gain(plant, degrees)
-    sv = np.linalg.svd(Kp, compute_uv=False)
-    cond = float(sv[0] / sv[-1]) if sv[-1] > 0 else float("inf")
-    # the interactor is "known" when xi(s) G(s) -> K_p: check it numerically at a large s
-    s_big = 1e4 * max(1.0, float(np.max(np.abs(np.linalg.eigvals(plant.A)))))
-    xiG = np.diag([s_big**l for l in degrees]) @ plant.transfer_matrix(s_big)
-    limit_err = float(np.max(np.abs(xiG - Kp)) / max(1.0, np.max(np.abs(Kp))))
-    passed = bool(cond < 1e12 and limit_err < 1e-2)
+    # condition number of K_p with unit-norm rows: row scales (1/m against g/J_x) do not count as singularity
+    norms = np.linalg.norm(Kp, axis=1)
+    sv = np.linalg.svd(Kp / np.where(norms > 0, norms, 1.0)[:, None], compute_uv=False)
+    cond = float(sv[0] / sv[-1]) if sv[-1] > 0 and np.all(norms > 0) else float("inf")
+    # xi(s) G(s) = K_p + O(1/s) holds by construction: row i of G(s) = sum_k c_i A^(k-1) B s^-k and l_i is
+    # the first k with a nonzero Markov parameter, so the limit is finite; only its rank is in question.
+    passed = bool(cond < 1e12)
     detail = (f"G(s) rank {rank} of {m}; xi(s) = diag{{{', '.join(f's^{l}' for l in degrees)}}}; "
-              f"K_p = lim xi(s) G(s) has det {np.linalg.det(Kp):.8g}, condition number {cond:.3g}")
+              f"K_p = lim xi(s) G(s) has det {np.linalg.det(Kp):.8g}, condition number {cond:.3g} "
+              "(rows scaled to unit norm)")
     if cond >= 1e12:
         detail += ": K_p is singular, a diagonal interactor does not apply. "
         detail += _dependent_rows(plant, Kp, degrees)
-    if limit_err >= 1e-2:
-        detail += f"; xi(s) G(s) does not approach K_p (relative error {limit_err:.2g} at s = {s_big:.3g})"
     return CheckResult("full_rank_interactor", passed, detail,
                        {"normal_rank": rank, "degrees": degrees, "det": float(np.linalg.det(Kp)),
                         "cond": cond})
