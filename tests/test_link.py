@@ -328,3 +328,45 @@ def test_tcp_reconnects_after_the_peer_restarts() -> None:
                 await proc1.wait()
 
     run(main())
+
+
+APP_WITH_TLOG = """
+import asyncio, sys
+from quad_offboard.link import AutopilotSession, MavlinkConnection
+
+async def main():
+    async with MavlinkConnection.open("udpin://127.0.0.1:0", tlog_path=sys.argv[1]) as conn:
+        print(conn.local_address[1], flush=True)
+        async with AutopilotSession(conn, heartbeat_hz=10.0):
+            await asyncio.sleep(60)
+
+asyncio.run(main())
+"""
+
+
+def test_tlog_survives_a_hard_kill(tmp_path: Path) -> None:
+    tlog = tmp_path / "crash.tlog"
+
+    async def main() -> dict:
+        app = await asyncio.create_subprocess_exec(sys.executable, "-c", APP_WITH_TLOG, str(tlog),
+                                                   stdout=asyncio.subprocess.PIPE)
+        try:
+            port = int(await asyncio.wait_for(app.stdout.readline(), 15))
+            async with peer(f"udpout:127.0.0.1:{port}", "--telemetry", "local", duration=1.2) as (proc, _):
+                summary = await finish_peer(proc)
+            await asyncio.sleep(0.25)  # > the 0.1 s flush interval
+            app.kill()  # SIGKILL: no close(), no atexit
+            await app.wait()
+            return summary
+        finally:
+            if app.returncode is None:
+                app.kill()
+                await app.wait()
+
+    summary = run(main())
+    log = mavutil.mavlink_connection(str(tlog))
+    counts: dict[str, int] = {}
+    while (msg := log.recv_match()) is not None:
+        counts[msg.get_type()] = counts.get(msg.get_type(), 0) + 1
+    assert counts.get("ATTITUDE", 0) >= 45  # the peer sent ~60 at 50 Hz after the link came up
+    assert counts.get("HEARTBEAT", 0) >= summary["received"]["HEARTBEAT"]
