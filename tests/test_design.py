@@ -1,6 +1,7 @@
 """Design maths against the paper's numbers (eq. 47-59) and the plant checks (1)-(4) of §3.1."""
 
 import dataclasses
+import json
 
 import numpy as np
 import pytest
@@ -224,3 +225,16 @@ def test_operating_point_plant_and_rates(params):
         plant_at(params, OperatingPointSpec(omega_r=10.0), "rates")
     with pytest.raises(DesignError, match="unknown plant kind"):
         plant_at(params, OperatingPointSpec(), "thrust")
+
+
+def test_non_square_plant_is_rejected(hover):
+    tall = dataclasses.replace(hover, C=np.vstack([hover.C, np.eye(12)[6]]),
+                               output_names=(*hover.output_names, "xd"))
+    results = {r.name: r for r in plant_checks(tall)}
+    assert not results["full_rank_interactor"].passed
+    assert "5 x 4" in results["full_rank_interactor"].detail
+    with pytest.raises(DesignError, match="5 x 4.*need a square plant"):
+        nominal_design(tall)
+    rep = design_report(tall)
+    assert not rep.passed
+    json.dumps(rep.to_dict(), allow_nan=False)  # strict JSON even when figures are missing

@@ -118,7 +118,8 @@ def transmission_zeros(plant: LinearPlant, tol: float = 1e-8) -> np.ndarray:
     """
     m = plant.m
     if plant.C.shape[0] != m:
-        raise DesignError(f"G(s) must be square: {plant.C.shape[0]} outputs, {m} inputs")
+        raise DesignError(f"G(s) is {plant.C.shape[0]} x {m}: the zeros checked here (and the design of "
+                          "eq. 24-27) need a square plant, as many outputs as inputs")
     rank = normal_rank(plant)
     if rank < m:
         raise DesignError(
@@ -163,6 +164,11 @@ def minimum_phase(plant: LinearPlant, degrees: Sequence[int] | None = None,
 def full_rank_with_interactor(plant: LinearPlant, degrees: Sequence[int] | None = None) -> CheckResult:
     """Condition (3): G(s) full rank and K_p = lim xi(s) G(s) finite and nonsingular (eq. 52)."""
     m = plant.m
+    if plant.C.shape[0] != m:
+        return CheckResult("full_rank_interactor", False,
+                           f"G(s) is {plant.C.shape[0]} x {m}: the design of eq. 24-27 needs a square plant "
+                           "(as many outputs as inputs); add or remove outputs (rows of C)",
+                           {"normal_rank": None})
     rank = normal_rank(plant)
     if rank < m:
         return CheckResult("full_rank_interactor", False,

@@ -267,7 +267,18 @@ class DesignReport:
                 "rank_augmented": m.rank_augmented, "satisfiable": m.satisfiable,
                 "row_residuals": dict(zip(p.state_names, map(float, m.row_residuals))),
             }
-        return out
+        return _finite_or_none(out)
+
+
+def _finite_or_none(obj):
+    """Replace inf/NaN floats by None so the dict is strict JSON."""
+    if isinstance(obj, dict):
+        return {k: _finite_or_none(v) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [_finite_or_none(v) for v in obj]
+    if isinstance(obj, float) and not np.isfinite(obj):
+        return None
+    return obj
 
 
 def _list(a) -> list:
