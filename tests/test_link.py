@@ -370,3 +370,29 @@ def test_tlog_survives_a_hard_kill(tmp_path: Path) -> None:
         counts[msg.get_type()] = counts.get(msg.get_type(), 0) + 1
     assert counts.get("ATTITUDE", 0) >= 45  # the peer sent ~60 at 50 Hz after the link came up
     assert counts.get("HEARTBEAT", 0) >= summary["received"]["HEARTBEAT"]
+
+
+def test_ardupilot_flavour_modes_and_message_interval() -> None:
+    async def main() -> dict:
+        async with MavlinkConnection.open("udpin://127.0.0.1:0") as conn:
+            async with peer(f"udpout:127.0.0.1:{conn.local_address[1]}", "--flavour", "ardupilot",
+                            "--telemetry", "local", duration=2.0) as (proc, _):
+                async with AutopilotSession(conn, timesync_hz=0) as session:
+                    info = await session.wait_autopilot(timeout=10.0)
+                    assert info.flavour == "ardupilot"
+                    await session.wait_for(lambda h: h.mode == "STABILIZE", timeout=2.0)
+                    assert await session.command_long(mavlink.MAV_CMD_DO_SET_MODE, 1, 20) == 0
+                    await session.wait_for(lambda h: h.mode == "GUIDED_NOGPS", timeout=2.0)
+                    assert await session.set_message_interval(mavlink.MAVLINK_MSG_ID_ATTITUDE, 100.0) == 0
+                    await asyncio.sleep(0.3)
+                    with conn.messages({"ATTITUDE"}) as sub:
+                        first = await asyncio.wait_for(anext(sub), 1.0)
+                        for _ in range(49):
+                            last = await asyncio.wait_for(anext(sub), 1.0)
+                return first, last, await finish_peer(proc)
+
+    first, last, summary = run(main())
+    interval = [c for c in summary["commands"] if c["command"] == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL]
+    assert interval[0]["params"][:2] == [float(mavlink.MAVLINK_MSG_ID_ATTITUDE), 10000.0]
+    rate = 49 / ((last.time_boot_ms - first.time_boot_ms) / 1e3)
+    assert 80.0 <= rate <= 110.0  # the peer now streams ATTITUDE at 100 Hz
