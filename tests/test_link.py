@@ -396,3 +396,40 @@ def test_ardupilot_flavour_modes_and_message_interval() -> None:
     assert interval[0]["params"][:2] == [float(mavlink.MAVLINK_MSG_ID_ATTITUDE), 10000.0]
     rate = 49 / ((last.time_boot_ms - first.time_boot_ms) / 1e3)
     assert 80.0 <= rate <= 110.0  # the peer now streams ATTITUDE at 100 Hz
+
+
+def _frame(enc: mavlink.MAVLink, msg) -> bytes:
+    frame = msg.pack(enc)
+    enc.seq = (enc.seq + 1) % 256
+    return frame
+
+
+def test_sequence_gaps_give_a_loss_estimate_per_source() -> None:
+    conn = MavlinkConnection("udpin://127.0.0.1:0")  # codec and counters only, not opened
+    ap = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    cam = mavlink.MAVLink(None, srcSystem=1, srcComponent=100)
+    for k in range(300):  # wraps the 8-bit sequence
+        conn._on_data(_frame(cam, cam.heartbeat_encode(30, 8, 0, 0, 4)))
+        if k % 10 == 9:
+            ap.seq = (ap.seq + 1) % 256  # one frame of the autopilot's lost every 10
+        conn._on_data(_frame(ap, ap.attitude_encode(k, 0, 0, 0, 0, 0, 0)))
+    assert conn.stats.sources[(1, 100)].lost == 0
+    autopilot = conn.stats.sources[(1, 1)]
+    assert autopilot.received == 300 and autopilot.lost == 30
+    assert autopilot.loss_fraction == pytest.approx(30 / 330)
+    assert conn.stats.loss_fraction == pytest.approx(30 / 630)
+
+
+def test_wait_autopilot_timeout_says_what_was_heard() -> None:
+    async def main() -> None:
+        conn = MavlinkConnection("udpin://127.0.0.1:0")
+        cam = mavlink.MAVLink(None, srcSystem=1, srcComponent=100)
+        async with AutopilotSession(conn, heartbeat_hz=0, timesync_hz=0) as session:
+            conn._on_data(_frame(cam, cam.heartbeat_encode(30, 12, 0, 0, 4)))  # PX4 camera: not compid 1
+            gcs = mavlink.MAVLink(None, srcSystem=255, srcComponent=1)
+            conn._on_data(_frame(gcs, gcs.heartbeat_encode(6, 8, 0, 0, 4)))  # compid 1 but no autopilot
+            with pytest.raises(TimeoutError, match=r"no autopilot heartbeat .* 1/100, 255/1"):
+                await session.wait_autopilot(timeout=0.2)
+            assert session.target is None
+
+    run(main())

@@ -28,6 +28,14 @@ Listener = Callable[[Message], None]
 RATE_WINDOW_S = 2.0
 
 
+async def wait_with_timeout(awaitable, timeout: float | None):
+    """``asyncio.wait_for`` raising the builtin ``TimeoutError`` (they differ before Python 3.11)."""
+    try:
+        return await asyncio.wait_for(awaitable, timeout)
+    except asyncio.TimeoutError:
+        raise TimeoutError(f"timed out after {timeout:g} s") from None
+
+
 @dataclass
 class SourceStats:
     """Per (sysid, compid): messages received and lost (from sequence-number gaps)."""
@@ -316,6 +324,6 @@ class MavlinkConnection:
 
         remove = self.add_listener(check)
         try:
-            return await asyncio.wait_for(future, timeout)
+            return await wait_with_timeout(future, timeout)
         finally:
             remove()

@@ -21,7 +21,7 @@ import numpy as np
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
-from quad_offboard.link.connection import Listener, MavlinkConnection, Message
+from quad_offboard.link.connection import Listener, MavlinkConnection, Message, wait_with_timeout
 
 log = logging.getLogger(__name__)
 
@@ -223,8 +223,8 @@ class AutopilotSession:
         """Wait for discovery; ``TimeoutError`` with a hint if no autopilot heartbeat arrives."""
         assert self._found is not None, "use 'async with AutopilotSession(conn)' first"
         try:
-            await asyncio.wait_for(self._found.wait(), timeout)
-        except asyncio.TimeoutError:
+            await wait_with_timeout(self._found.wait(), timeout)
+        except TimeoutError:
             seen = ", ".join(f"{s}/{c}" for s, c in sorted(self.ignored)) or "nothing"
             raise TimeoutError(f"no autopilot heartbeat (component 1) on {self.conn.url} within "
                                f"{timeout:g} s (heard from sysid/compid: {seen}); is the autopilot or "
@@ -248,7 +248,7 @@ class AutopilotSession:
         entry = (predicate, asyncio.get_running_loop().create_future())
         self._heartbeat_waiters.append(entry)
         try:
-            return await asyncio.wait_for(entry[1], timeout)
+            return await wait_with_timeout(entry[1], timeout)
         finally:
             self._heartbeat_waiters.remove(entry)
 
@@ -274,8 +274,8 @@ class AutopilotSession:
                         self.target.system, self.target.component, command, confirmation % 256, *p))
                     while True:
                         try:
-                            ack = await asyncio.wait_for(fut, timeout)
-                        except asyncio.TimeoutError:
+                            ack = await wait_with_timeout(fut, timeout)
+                        except TimeoutError:
                             break
                         if ack.result == mavlink.MAV_RESULT_IN_PROGRESS:
                             fut = loop.create_future()

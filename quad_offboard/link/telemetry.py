@@ -20,7 +20,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 from scipy.spatial.transform import Rotation
 
-from quad_offboard.link.connection import MavlinkConnection, Message
+from quad_offboard.link.connection import MavlinkConnection, Message, wait_with_timeout
 from quad_offboard.link.session import AutopilotSession
 from quad_offboard.vehicle import body_rates_to_euler_rates, rotation_matrix
 
@@ -250,6 +250,6 @@ class TelemetryState:
         entry = (after_ms, asyncio.get_running_loop().create_future())
         self._tick_waiters.append(entry)
         try:
-            return await asyncio.wait_for(entry[1], timeout)
+            return await wait_with_timeout(entry[1], timeout)
         finally:
             self._tick_waiters.remove(entry)
