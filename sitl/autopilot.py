@@ -1,0 +1,594 @@
+"""Autopilot emulation: modes, arming, commands, offboard proof of life and failsafe, PX4 or ArduPilot.
+
+The :class:`Autopilot` is a state machine on simulated time. It never touches sockets: the runner
+hands it decoded commands and setpoints and sends what it says (ACKs, heartbeats, STATUSTEXTs).
+Every control period it picks the setpoint (:mod:`sitl.setpoints`) the internal flight controller
+flies: the client's last valid offboard setpoint in OFFBOARD / GUIDED(_NOGPS), or its own HOLD,
+TAKEOFF, LAND and RTL built on the internal position controller, so a failsafe really brings the
+vehicle down.
+
+PX4 flavour (1.14): custom_mode = main << 16 | sub << 24; OFFBOARD is entered only with a live
+setpoint stream while armed (mode changes are free while disarmed); after COM_OF_LOSS_T without a
+valid setpoint it fails safe to HOLD (system_status CRITICAL), and after COM_FAIL_ACT_T of hold it
+takes the COM_OBL_RC_ACT action (default Land); landed -> auto-disarm after COM_DISARM_LAND.
+ArduPilot flavour (Copter 4.5): custom_mode = mode number; SET_ATTITUDE_TARGET in GUIDED and
+GUIDED_NOGPS, SET_POSITION_TARGET_LOCAL_NED in GUIDED; after GUID_TIMEOUT without an attitude
+target it levels and holds (Copter's behaviour), staying in the mode.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from sitl.params import ParamTable
+from sitl.setpoints import (
+    ActuatorSetpoint,
+    AttitudeSetpoint,
+    IdleSetpoint,
+    LandSetpoint,
+    PositionSetpoint,
+    RatesSetpoint,
+    Setpoint,
+    SetpointError,
+)
+from sitl.vehicle import HomeConfig, Measurement
+
+M = mavlink
+ARM_FORCE_MAGIC = 21196
+#: SET_ATTITUDE_TARGET type_mask bit 5 (ATTITUDE_TARGET_TYPEMASK_THRUST_BODY_SET, not in every dialect)
+THRUST_BODY_SET = 32
+ModeKind = Literal["offboard", "guided", "guided_nogps", "hold", "takeoff", "land", "rtl", "manual"]
+
+
+@dataclass(frozen=True)
+class ModeInfo:
+    """A flight mode: its name, its heartbeat custom_mode and what the autopilot does in it."""
+
+    name: str
+    custom_mode: int
+    kind: ModeKind
+
+
+def px4_custom_mode(main: int, sub: int = 0) -> int:
+    """PX4's custom_mode layout: main << 16 | sub << 24."""
+    return (main << 16) | (sub << 24)
+
+
+PX4_MODES: tuple[ModeInfo, ...] = (
+    ModeInfo("MANUAL", px4_custom_mode(1), "manual"),
+    ModeInfo("ALTCTL", px4_custom_mode(2), "hold"),
+    ModeInfo("POSCTL", px4_custom_mode(3), "hold"),
+    ModeInfo("AUTO.TAKEOFF", px4_custom_mode(4, 2), "takeoff"),
+    ModeInfo("AUTO.LOITER", px4_custom_mode(4, 3), "hold"),
+    ModeInfo("AUTO.RTL", px4_custom_mode(4, 5), "rtl"),
+    ModeInfo("AUTO.LAND", px4_custom_mode(4, 6), "land"),
+    ModeInfo("ACRO", px4_custom_mode(5), "manual"),
+    ModeInfo("OFFBOARD", px4_custom_mode(6), "offboard"),
+    ModeInfo("STABILIZED", px4_custom_mode(7), "manual"),
+)
+ARDUPILOT_MODES: tuple[ModeInfo, ...] = (
+    ModeInfo("STABILIZE", 0, "manual"),
+    ModeInfo("ALT_HOLD", 2, "hold"),
+    ModeInfo("GUIDED", 4, "guided"),
+    ModeInfo("LOITER", 5, "hold"),
+    ModeInfo("RTL", 6, "rtl"),
+    ModeInfo("LAND", 9, "land"),
+    ModeInfo("POSHOLD", 16, "hold"),
+    ModeInfo("BRAKE", 17, "hold"),
+    ModeInfo("GUIDED_NOGPS", 20, "guided_nogps"),
+)
+PX4_VERSION = (1 << 24) | (14 << 16) | (0 << 8) | M.FIRMWARE_VERSION_TYPE_OFFICIAL
+ARDUPILOT_VERSION = (4 << 24) | (5 << 16) | (0 << 8) | M.FIRMWARE_VERSION_TYPE_OFFICIAL
+
+
+@dataclass(frozen=True)
+class CommandResult:
+    """What to answer a command with: the MAV_RESULT, messages to send to the requester after the
+    ACK (by id), and an optional STATUSTEXT explaining a refusal."""
+
+    result: int
+    send: tuple[int, ...] = ()
+    text: str | None = None
+
+
+@dataclass(frozen=True)
+class SetpointResult:
+    """Outcome of an offboard setpoint message: ``accepted`` (valid; proof of life when ``used``),
+    ``used`` False when the current mode of this flavour does not take it (ArduPilot outside GUIDED),
+    ``ignored`` (not for us, or a message this flavour does not know), or rejected with ``error``."""
+
+    accepted: bool
+    used: bool = True
+    ignored: bool = False
+    error: str | None = None
+    stamp: int = 0
+    stamp_unit: Literal["ms", "us"] = "ms"
+
+
+def _finite_all(values) -> bool:
+    return all(math.isfinite(float(v)) for v in values)
+
+
+class Autopilot:
+    """PX4 / ArduPilot-like mode logic on simulated time (seconds)."""
+
+    def __init__(self, flavour: Literal["px4", "ardupilot"], params: ParamTable, home: HomeConfig,
+                 system_id: int = 1, component_id: int = 1) -> None:
+        self.flavour = flavour
+        self.params = params
+        self.home = home
+        self.system_id = system_id
+        self.component_id = component_id
+        self.modes = PX4_MODES if flavour == "px4" else ARDUPILOT_MODES
+        self._by_custom = {m.custom_mode: m for m in self.modes}
+        self.autopilot_type = M.MAV_AUTOPILOT_PX4 if flavour == "px4" else M.MAV_AUTOPILOT_ARDUPILOTMEGA
+        self.mav_type = M.MAV_TYPE_QUADROTOR
+        self.armed = False
+        self.mode = self.mode_named("AUTO.LOITER" if flavour == "px4" else "LOITER")
+        self.failsafe = False
+        self.failsafe_since: float | None = None
+        self.failsafe_action_done = False
+        self.crashed = False
+        self.armed_at: float | None = None
+        self.took_off = False
+        self.landed_since: float | None = None
+        self.guided_timed_out = False
+        # offboard input
+        self.setpoint: Setpoint | None = None
+        self.setpoint_time: float | None = None
+        self.attitude_target_time: float | None = None
+        self.position_target: PositionSetpoint | None = None
+        self.last_thrust: float | None = None
+        self.rejected = 0
+        # built-in mode targets
+        self._hold: PositionSetpoint | None = None
+        self._takeoff: PositionSetpoint | None = None
+        self._takeoff_alt: float | None = None
+        self._rtl_landing = False
+        self._land: LandSetpoint | None = None
+        self._meas: Measurement | None = None
+        self._landed = True
+        self.now = 0.0
+        #: set when the heartbeat must be sent at once (mode or arming changed)
+        self.heartbeat_due = True
+        #: (severity, text) for STATUSTEXT, drained by the runner
+        self.messages: list[tuple[int, str]] = []
+        self._warned: set[str] = set()
+
+    # --- modes --------------------------------------------------------------------------------------------
+
+    def mode_named(self, name: str) -> ModeInfo:
+        for m in self.modes:
+            if m.name == name:
+                return m
+        raise KeyError(name)
+
+    @property
+    def in_offboard(self) -> bool:
+        """True in the mode that flies the client's setpoints (OFFBOARD / GUIDED / GUIDED_NOGPS)."""
+        return self.mode.kind in ("offboard", "guided", "guided_nogps")
+
+    def stream_live(self, now: float | None = None) -> bool:
+        """A valid setpoint arrived within the loss timeout (COM_OF_LOSS_T / GUID_TIMEOUT)."""
+        now = self.now if now is None else now
+        return self.setpoint_time is not None and \
+            now - self.setpoint_time <= self.params.get("offboard_loss_timeout_s")
+
+    def _say(self, severity: int, text: str) -> None:
+        self.messages.append((severity, text))
+
+    def _enter(self, mode: ModeInfo, reason: str | None = None) -> None:
+        if mode != self.mode:
+            self.mode = mode
+            self.heartbeat_due = True
+            if reason:
+                self._say(M.MAV_SEVERITY_INFO, f"{mode.name}: {reason}")
+        self._hold = None
+        self._takeoff = None
+        self._land = None
+        self._rtl_landing = False
+        self.guided_timed_out = False
+        if mode.kind in ("guided", "guided_nogps"):
+            self.position_target = None
+            self.attitude_target_time = None
+
+    def request_mode(self, custom_mode: int) -> CommandResult:
+        """A mode change asked for by a client (DO_SET_MODE or SET_MODE)."""
+        mode = self._by_custom.get(custom_mode)
+        if mode is None:
+            return CommandResult(M.MAV_RESULT_DENIED, text=f"unknown {self.flavour} mode 0x{custom_mode:x}")
+        if self.armed:
+            if mode.kind == "manual":
+                return CommandResult(M.MAV_RESULT_DENIED,
+                                     text=f"{mode.name} needs manual control input (no RC in the SITL)")
+            if self.flavour == "px4" and mode.kind == "offboard" and not self.stream_live():
+                return CommandResult(M.MAV_RESULT_TEMPORARILY_REJECTED,
+                                     text="OFFBOARD rejected: no offboard setpoint stream")
+        self.failsafe = False
+        self.failsafe_since = None
+        if mode.kind == "takeoff":
+            self._takeoff_alt = self.params.get("takeoff_alt_m") if self.params.has_key("takeoff_alt_m") \
+                else 2.5
+        self._enter(mode)
+        self.heartbeat_due = True
+        return CommandResult(M.MAV_RESULT_ACCEPTED)
+
+    def request_mode_px4(self, base_mode: float, main: float, sub: float) -> CommandResult:
+        if not _finite_all((base_mode, main)) or not int(base_mode) & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+            return CommandResult(M.MAV_RESULT_DENIED,
+                                 text="DO_SET_MODE: param1 needs MAV_MODE_FLAG_CUSTOM_MODE_ENABLED (1)")
+        sub_i = int(sub) if math.isfinite(sub) else 0
+        main_i = int(main)
+        if main_i == 4 and sub_i == 0:
+            sub_i = 3  # AUTO without a sub mode: hold
+        return self.request_mode(px4_custom_mode(main_i, sub_i))
+
+    # --- arming ---------------------------------------------------------------------------------------
+
+    def arm(self, force: bool = False) -> CommandResult:
+        if self.armed:
+            return CommandResult(M.MAV_RESULT_ACCEPTED)
+        if self.crashed:
+            return CommandResult(M.MAV_RESULT_DENIED, text="Arming denied: vehicle crashed, restart the SITL")
+        if not force:
+            if self.mode.kind == "manual":
+                return CommandResult(M.MAV_RESULT_DENIED,
+                                     text=f"Arming denied: {self.mode.name} needs manual control input")
+            if self.mode.kind in ("land", "rtl"):
+                return CommandResult(M.MAV_RESULT_DENIED, text=f"Arming denied: not in {self.mode.name}")
+            if self.flavour == "px4" and self.mode.kind == "offboard" and not self.stream_live():
+                return CommandResult(M.MAV_RESULT_DENIED, text="Arming denied: no offboard setpoint stream")
+        self.armed = True
+        self.armed_at = self.now
+        self.took_off = not self._landed
+        self.landed_since = self.now if self._landed else None
+        self._hold = None
+        self.heartbeat_due = True
+        self._say(M.MAV_SEVERITY_INFO, "Armed" + (" (forced)" if force else ""))
+        return CommandResult(M.MAV_RESULT_ACCEPTED)
+
+    def disarm(self, force: bool = False, reason: str = "") -> CommandResult:
+        if not self.armed:
+            return CommandResult(M.MAV_RESULT_ACCEPTED)
+        if not force and not self._landed:
+            return CommandResult(M.MAV_RESULT_DENIED, text="Disarming denied: not landed (force with 21196)")
+        self.armed = False
+        self.armed_at = None
+        self.failsafe = False
+        self.failsafe_since = None
+        self.heartbeat_due = True
+        self._say(M.MAV_SEVERITY_INFO, "Disarmed" + (f": {reason}" if reason else ""))
+        return CommandResult(M.MAV_RESULT_ACCEPTED)
+
+    # --- commands ------------------------------------------------------------------------------------------
+
+    def handle_command(self, command: int, p: list[float]) -> CommandResult:
+        """COMMAND_LONG / COMMAND_INT (params p1..p7, unused ones may be NaN)."""
+        if command == M.MAV_CMD_COMPONENT_ARM_DISARM:
+            force = math.isfinite(p[1]) and int(round(p[1])) == ARM_FORCE_MAGIC
+            if not math.isfinite(p[0]) or p[0] not in (0.0, 1.0):
+                return CommandResult(M.MAV_RESULT_DENIED,
+                                     text="ARM_DISARM: param1 must be 1 (arm) or 0 (disarm)")
+            return self.arm(force) if p[0] == 1.0 else self.disarm(force)
+        if command == M.MAV_CMD_DO_SET_MODE:
+            if self.flavour == "px4":
+                return self.request_mode_px4(p[0], p[1], p[2])
+            if not _finite_all(p[:2]):
+                return CommandResult(M.MAV_RESULT_DENIED, text="DO_SET_MODE: param2 must be the mode number")
+            return self.request_mode(int(p[1]))
+        if command == M.MAV_CMD_NAV_TAKEOFF:
+            return self._takeoff_command(p[6])
+        px4 = self.flavour == "px4"
+        if command == M.MAV_CMD_NAV_LAND:
+            return self.request_mode(self.mode_named("AUTO.LAND" if px4 else "LAND").custom_mode)
+        if command == M.MAV_CMD_NAV_RETURN_TO_LAUNCH:
+            return self.request_mode(self.mode_named("AUTO.RTL" if px4 else "RTL").custom_mode)
+        return CommandResult(M.MAV_RESULT_UNSUPPORTED)
+
+    def _takeoff_command(self, alt: float) -> CommandResult:
+        if self.flavour == "px4":
+            # param7 is AMSL; NaN (MAVSDK's default) or at/below home -> MIS_TAKEOFF_ALT above home
+            rel = alt - self.home.alt_m if math.isfinite(alt) else math.nan
+            target = rel if math.isfinite(rel) and rel > 0.5 else self.params.get("takeoff_alt_m")
+            result = self.request_mode(self.mode_named("AUTO.TAKEOFF").custom_mode)
+            if result.result == M.MAV_RESULT_ACCEPTED:
+                self._takeoff_alt = target
+            return result
+        if self.mode.kind != "guided" or not self.armed:
+            return CommandResult(M.MAV_RESULT_FAILED, text="Takeoff needs GUIDED and armed")
+        if not math.isfinite(alt) or alt <= 0:
+            return CommandResult(M.MAV_RESULT_DENIED,
+                                 text="Takeoff: param7 must be the altitude (m) above home")
+        pos = self._pos()
+        self.position_target = PositionSetpoint(position=(pos[0], pos[1], -alt), yaw=self._yaw())
+        self.took_off = True
+        return CommandResult(M.MAV_RESULT_ACCEPTED)
+
+    # --- setpoints -----------------------------------------------------------------------------------------
+
+    def handle_setpoint(self, msg: mavlink.MAVLink_message) -> SetpointResult:
+        """SET_ATTITUDE_TARGET / SET_POSITION_TARGET_LOCAL_NED / SET_ACTUATOR_CONTROL_TARGET.
+
+        A valid setpoint is proof of life and becomes the offboard setpoint; an invalid one (NaN, Inf,
+        out of range, nothing to fly) is rejected and counted and changes nothing."""
+        if msg.target_system not in (0, self.system_id) or msg.target_component not in (0, self.component_id):
+            return SetpointResult(False, ignored=True)
+        kind = msg.get_type()
+        try:
+            if kind == "SET_ATTITUDE_TARGET":
+                sp = self._attitude_setpoint(msg)
+                stamp, unit = msg.time_boot_ms, "ms"
+            elif kind == "SET_POSITION_TARGET_LOCAL_NED":
+                sp = self._position_setpoint(msg)
+                stamp, unit = msg.time_boot_ms, "ms"
+            elif kind == "SET_ACTUATOR_CONTROL_TARGET":
+                if self.flavour != "px4":
+                    return SetpointResult(False, ignored=True)
+                if msg.group_mlx != 0:
+                    raise SetpointError(f"group_mlx {msg.group_mlx}: only group 0 is supported")
+                if not _finite_all(msg.controls):
+                    raise SetpointError(f"controls: values must be finite, got {list(msg.controls)}")
+                sp = ActuatorSetpoint(tuple(msg.controls[:4]))
+                stamp, unit = msg.time_usec, "us"
+            else:
+                return SetpointResult(False, ignored=True)
+        except SetpointError as exc:
+            self.rejected += 1
+            self.params.set_internal("rejected_setpoints", self.rejected)
+            return SetpointResult(False, error=f"{kind}: {exc}")
+        return SetpointResult(True, used=self._store(sp), stamp=int(stamp), stamp_unit=unit)
+
+    def _store(self, sp: Setpoint) -> bool:
+        if self.flavour == "ardupilot":
+            if isinstance(sp, PositionSetpoint):
+                if self.mode.kind != "guided":
+                    return False
+                self.position_target = sp
+                self.attitude_target_time = None
+            else:
+                if self.mode.kind not in ("guided", "guided_nogps"):
+                    return False
+                self.attitude_target_time = self.now
+                self.guided_timed_out = False
+        self.setpoint = sp
+        self.setpoint_time = self.now
+        if isinstance(sp, (AttitudeSetpoint, RatesSetpoint)):
+            self.last_thrust = sp.thrust
+        return True
+
+    def _attitude_setpoint(self, msg) -> Setpoint:
+        mask = int(msg.type_mask)
+        use_att = not mask & M.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE
+        use_rates = not mask & (M.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE
+                                | M.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE)
+        yaw_rate = 0.0 if mask & M.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE else msg.body_yaw_rate
+        if mask & M.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE:
+            thrust = self.last_thrust if self.last_thrust is not None else self.params.get("hover_throttle")
+        elif mask & THRUST_BODY_SET and getattr(msg, "thrust_body", None) is not None:
+            tb = list(msg.thrust_body)
+            if not _finite_all(tb):
+                raise SetpointError(f"thrust_body: values must be finite, got {tb}")
+            thrust = -tb[2]
+        else:
+            thrust = msg.thrust
+        if self.flavour == "ardupilot" and not int(self.params.get("guided_options")) & 8:
+            self._warn_once("GUID_OPTIONS bit 3 clear: thrust is flown as thrust (climb-rate thrust "
+                            "is not emulated)")
+        rates = (msg.body_roll_rate, msg.body_pitch_rate, yaw_rate)
+        if use_att:
+            return AttitudeSetpoint(tuple(msg.q), thrust, rates if use_rates else None)
+        if use_rates:
+            return RatesSetpoint(rates, thrust)
+        raise SetpointError(f"type_mask {mask}: ignores both the attitude and the body rates, nothing to fly")
+
+    def _position_setpoint(self, msg) -> PositionSetpoint:
+        mask = int(msg.type_mask)
+        frame = int(msg.coordinate_frame)
+        if frame not in (M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_BODY_NED):
+            raise SetpointError(f"coordinate_frame {frame}: only LOCAL_NED (1) and BODY_NED (8) "
+                                "are supported")
+        pos_bits, vel_bits = mask & 0b111, mask & 0b111000
+        if pos_bits not in (0, 0b111) or vel_bits not in (0, 0b111000):
+            raise SetpointError(f"type_mask {mask}: position and velocity must be used or ignored as "
+                                "whole vectors")
+        pos = None if pos_bits else (msg.x, msg.y, msg.z)
+        vel = None if vel_bits else (msg.vx, msg.vy, msg.vz)
+        yaw = None if mask & M.POSITION_TARGET_TYPEMASK_YAW_IGNORE else msg.yaw
+        yaw_rate = None if mask & M.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE else msg.yaw_rate
+        if frame == M.MAV_FRAME_BODY_NED and self._meas is not None:
+            c, s = math.cos(self._yaw()), math.sin(self._yaw())
+            here = self._pos()
+            if pos is not None and _finite_all(pos):
+                pos = (here[0] + c * pos[0] - s * pos[1], here[1] + s * pos[0] + c * pos[1], here[2] + pos[2])
+            if vel is not None and _finite_all(vel):
+                vel = (c * vel[0] - s * vel[1], s * vel[0] + c * vel[1], vel[2])
+        if pos is None and vel is None:
+            raise SetpointError(f"type_mask {mask}: needs a position or a velocity (accelerations only are "
+                                "not supported)")
+        if pos is not None and pos[2] > 0.5 + 1e-9 and _finite_all(pos):
+            raise SetpointError(f"position z {pos[2]:.2f} m is below the ground "
+                                "(NED z down, home on the ground)")
+        return PositionSetpoint(position=pos, velocity=vel, yaw=yaw, yaw_rate=yaw_rate)
+
+    def _warn_once(self, text: str) -> None:
+        if text not in self._warned:
+            self._warned.add(text)
+            self._say(M.MAV_SEVERITY_WARNING, text)
+
+    # --- the periodic update --------------------------------------------------------------------------
+
+    def _pos(self) -> np.ndarray:
+        return np.zeros(3) if self._meas is None else np.asarray(self._meas.position, float)
+
+    def _yaw(self) -> float:
+        return 0.0 if self._meas is None else float(self._meas.euler[2])
+
+    def _hold_here(self) -> PositionSetpoint:
+        if self._hold is None:
+            p = self._pos()
+            self._hold = PositionSetpoint(position=(float(p[0]), float(p[1]), float(min(p[2], 0.0))),
+                                          yaw=self._yaw())
+        return self._hold
+
+    def observe(self, now: float, meas: Measurement, landed: bool, crashed: bool,
+                crash_reason: str | None = None) -> None:
+        """Take in the vehicle's state at simulated time *now* (before :meth:`update`)."""
+        self.now = now
+        self._meas = meas
+        self._landed = landed
+        if crashed and not self.crashed:
+            self.crashed = True
+            self._say(M.MAV_SEVERITY_CRITICAL, f"Crash detected: {crash_reason or 'impact'}")
+            if self.armed:
+                self.disarm(force=True, reason="crash")
+            self.heartbeat_due = True
+        elif not crashed:
+            self.crashed = False
+
+    def update(self) -> Setpoint:
+        """Run the mode logic at the current simulated time and return what the flight controller flies."""
+        now = self.now
+        self._failsafe_logic(now)
+        self._landing_logic(now)
+        if not self.armed:
+            return IdleSetpoint()
+        kind = self.mode.kind
+        if kind == "offboard":
+            return self.setpoint if self.setpoint is not None else self._hold_here()
+        if kind in ("guided", "guided_nogps"):
+            return self._guided_setpoint(now)
+        if kind == "hold" or kind == "manual":
+            return IdleSetpoint() if self._landed else self._hold_here()
+        if kind == "takeoff":
+            return self._takeoff_setpoint()
+        if kind == "land":
+            if self._land is None:
+                self._land = LandSetpoint(descent_rate=self.params.get("land_speed_m_s"))
+            return self._land
+        if kind == "rtl":
+            return self._rtl_setpoint()
+        return IdleSetpoint()
+
+    def _guided_setpoint(self, now: float) -> Setpoint:
+        timeout = self.params.get("offboard_loss_timeout_s")
+        att_live = self.attitude_target_time is not None and now - self.attitude_target_time <= timeout
+        if att_live and isinstance(self.setpoint, (AttitudeSetpoint, RatesSetpoint)):
+            return self.setpoint
+        if self.attitude_target_time is not None and not att_live and not self.guided_timed_out:
+            self.guided_timed_out = True
+            self._say(M.MAV_SEVERITY_WARNING, "Guided attitude target timed out: levelling, holding altitude")
+            self._hold = None
+        if self.mode.kind == "guided" and self.position_target is not None and not self.guided_timed_out:
+            return self.position_target
+        if self._landed and not self.took_off:
+            return IdleSetpoint()
+        return self._hold_here()
+
+    def _takeoff_setpoint(self) -> Setpoint:
+        alt = self._takeoff_alt if self._takeoff_alt is not None else self.params.get("takeoff_alt_m")
+        if self._takeoff is None:
+            p = self._pos()
+            self._takeoff = PositionSetpoint(position=(float(p[0]), float(p[1]), -alt), yaw=self._yaw())
+        if self._pos()[2] <= -alt + 0.15:
+            hold = self.mode_named("AUTO.LOITER")
+            self._enter(hold, "takeoff complete")
+            self._hold = self._takeoff
+            return self._hold
+        return self._takeoff
+
+    def _rtl_setpoint(self) -> Setpoint:
+        p = self._pos()
+        if not self._rtl_landing and math.hypot(p[0], p[1]) < 0.5:
+            self._rtl_landing = True
+        if self._rtl_landing:
+            if self._land is None:
+                self._land = LandSetpoint(descent_rate=self.params.get("land_speed_m_s"), hold_xy=(0.0, 0.0))
+            return self._land
+        if self._hold is None:
+            self._hold = PositionSetpoint(position=(0.0, 0.0, float(min(p[2], -2.0))), yaw=self._yaw())
+        return self._hold
+
+    def _failsafe_logic(self, now: float) -> None:
+        if self.flavour != "px4" or not self.armed:
+            return
+        if self.mode.kind == "offboard" and not self.stream_live(now):
+            self.failsafe = True
+            self.failsafe_since = now
+            self.failsafe_action_done = False
+            self._enter(self.mode_named("AUTO.LOITER"))
+            self._say(M.MAV_SEVERITY_CRITICAL, "Failsafe: offboard setpoints lost, holding")
+            self.heartbeat_due = True
+        if self.failsafe and not self.failsafe_action_done and self.failsafe_since is not None \
+                and now - self.failsafe_since >= self.params.get("failsafe_delay_s"):
+            self.failsafe_action_done = True
+            action = int(self.params.get("loss_action"))
+            if action in (3, 4):
+                self._enter(self.mode_named("AUTO.RTL" if action == 3 else "AUTO.LAND"))
+                self._say(M.MAV_SEVERITY_CRITICAL, f"Failsafe: {'returning' if action == 3 else 'landing'}")
+            elif action in (6, 7):
+                self.disarm(force=True, reason="failsafe " + ("terminate" if action == 6 else "disarm"))
+            self.heartbeat_due = True
+
+    def _landing_logic(self, now: float) -> None:
+        if not self.armed:
+            self.landed_since = None
+            return
+        if not self._landed:
+            self.took_off = True
+            self.landed_since = None
+            return
+        if self.landed_since is None:
+            self.landed_since = now
+        if self.took_off or self.mode.kind == "land":
+            delay = self.params.get("disarm_land_s")
+            if delay > 0 and now - self.landed_since >= delay:
+                self.disarm(force=True, reason="landed")
+        else:
+            delay = self.params.get_or("disarm_preflight_s", 0.0)
+            if delay > 0 and self.armed_at is not None and now - self.armed_at >= delay:
+                self.disarm(force=True, reason="no takeoff")
+
+    # --- heartbeat and status ------------------------------------------------------------------------------
+
+    @property
+    def base_mode(self) -> int:
+        bm = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+        if self.flavour == "ardupilot":
+            bm |= M.MAV_MODE_FLAG_STABILIZE_ENABLED
+            if self.mode.kind in ("guided", "guided_nogps"):
+                bm |= M.MAV_MODE_FLAG_GUIDED_ENABLED
+        if self.armed:
+            bm |= M.MAV_MODE_FLAG_SAFETY_ARMED
+        return bm
+
+    @property
+    def system_status(self) -> int:
+        if self.failsafe or self.crashed:
+            return M.MAV_STATE_CRITICAL
+        return M.MAV_STATE_ACTIVE if self.armed else M.MAV_STATE_STANDBY
+
+    @property
+    def landed_state(self) -> int:
+        if self._landed:
+            return M.MAV_LANDED_STATE_ON_GROUND
+        if self.armed and self.mode.kind == "takeoff":
+            return M.MAV_LANDED_STATE_TAKEOFF
+        if self.armed and (self.mode.kind == "land" or (self.mode.kind == "rtl" and self._rtl_landing)):
+            return M.MAV_LANDED_STATE_LANDING
+        return M.MAV_LANDED_STATE_IN_AIR
+
+    def autopilot_version(self, mav: mavlink.MAVLink) -> mavlink.MAVLink_message:
+        caps = (M.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+                | M.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
+                | M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+                | (M.MAV_PROTOCOL_CAPABILITY_SET_ACTUATOR_TARGET if self.flavour == "px4" else 0)
+                | (M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE if self.flavour == "px4"
+                   else M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST))
+        version = PX4_VERSION if self.flavour == "px4" else ARDUPILOT_VERSION
+        return mav.autopilot_version_encode(caps, version, version, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0,
+                                            0x5157AD0000 + self.system_id)
