@@ -23,15 +23,19 @@ class RateLoopGains:
     """Rate PID gains in angular-acceleration units (torque = J * (...)), per axis [roll, pitch, yaw].
 
     ``kp`` 1/s, ``ki`` 1/s^2, ``kd`` dimensionless; ``integrator_limit`` rad/s^2 of the I term.
-    The defaults give a roll/pitch bandwidth of about 40 rad/s (yaw 20 rad/s), far above the outer
+    The defaults give a roll/pitch bandwidth of about 40 rad/s (yaw 6 rad/s), far above the outer
     MRAC loop's reference-model poles at -2, as on a tuned PX4 vehicle; the integrator's zero sits
     next to the slow closed-loop pole (ki/kp = 1/s), so it removes steady errors without overshoot.
     """
 
-    kp: tuple[float, float, float] = (40.0, 40.0, 20.0)
-    ki: tuple[float, float, float] = (40.0, 40.0, 20.0)
+    kp: tuple[float, float, float] = (40.0, 40.0, 6.0)
+    ki: tuple[float, float, float] = (40.0, 40.0, 6.0)
     kd: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    integrator_limit: float = 50.0
+    integrator_limit: float = 5.0
+    #: output limits as fractions of the vehicle's [roll, pitch, yaw] torque maxima: yaw authority is
+    #: small and a saturated yaw demand would eat roll/pitch authority in the mixer (PX4 gives roll
+    #: and pitch priority the same way)
+    torque_limit_fraction: tuple[float, float, float] = (1.0, 1.0, 0.5)
 
 
 @dataclass
@@ -63,4 +67,7 @@ class RateLoop:
         self._last_rate = omega
         alpha = np.asarray(g.kp) * err + self._integral - np.asarray(g.kd) * d_rate
         J = np.diag([self.params.jx, self.params.jy, self.params.jz])
-        return J @ alpha + np.cross(omega, J @ omega)
+        p = self.params
+        tmax = np.asarray(g.torque_limit_fraction) * np.array([p.roll_torque_max_nm, p.pitch_torque_max_nm,
+                                                               p.yaw_torque_max_nm])
+        return np.clip(J @ alpha + np.cross(omega, J @ omega), -tmax, tmax)
