@@ -9,8 +9,12 @@ The cascade follows PX4's multicopter stack (``mc_pos_control``, ``mc_att_contro
 * thrust vector + yaw -> attitude setpoint (quaternion) and collective thrust (0..1);
 * attitude P on the quaternion error with roll/pitch priority and yaw weight (MC_*_P, MC_YAW_WEIGHT),
   rate limited -> body-rate setpoint (plus any feed-forward rates);
-* rate PID (MC_*RATE_*), expressed as angular acceleration and scaled by the *estimated* inertia, so
-  the gains do not depend on the vehicle -> torques M_x, M_y, M_z;
+* rate PID (MC_*RATE_*) giving a body angular acceleration, turned into torques M_x, M_y, M_z through
+  the *estimated* model: the Euler-angle acceleration it needs, times J, minus the drift of eq. 5
+  (inertial coupling and the gyroscopic moment of the net rotor speed Omega_r of the last mixer
+  output, evaluated with the shared :func:`quad_offboard.vehicle.dynamics`). The rotor inertia J_r of
+  the paper's vehicle is large enough that without this compensation a yaw torque couples roll and
+  pitch strongly; the gains then do not depend on the vehicle;
 * mixer with desaturation: the wrench is turned into squared rotor speeds (eq. 4); when a rotor would
   leave its limits, collective thrust is shifted (or roll/pitch scaled) first and yaw is reduced last,
   as PX4 prioritises roll/pitch over yaw; the achievable wrench is returned.
@@ -29,7 +33,15 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from quad_offboard.config import ConfigError, build_dataclass
-from quad_offboard.vehicle import VehicleParams, euler_rates_to_body_rates, motor_mixer_matrix
+from quad_offboard.vehicle import (
+    VehicleParams,
+    body_rates_to_euler_rates,
+    dynamics,
+    euler_rates_to_body_rates,
+    motor_mixer_matrix,
+    net_rotor_speed,
+    rotation_matrix,
+)
 from sitl.setpoints import (
     ActuatorSetpoint,
     AttitudeSetpoint,
@@ -69,10 +81,10 @@ class FlightControlGains:
     rate_max_rp_deg_s: float = 220.0   # MC_ROLLRATE_MAX / MC_PITCHRATE_MAX
     rate_max_yaw_deg_s: float = 200.0  # MC_YAWRATE_MAX
     rate_p_rp: float = 20.0
-    rate_i_rp: float = 10.0
+    rate_i_rp: float = 60.0
     rate_d_rp: float = 0.3
     rate_p_yaw: float = 10.0
-    rate_i_yaw: float = 5.0
+    rate_i_yaw: float = 25.0
     rate_d_yaw: float = 0.0
     #: limit of the rate integrators as a fraction of the torque maxima (MC_*R_INT_LIM)
     rate_int_lim: float = 0.3
@@ -112,29 +124,32 @@ class _FlightState:
     position: np.ndarray
     velocity: np.ndarray
     euler: np.ndarray
-    rot: Rotation
+    q: np.ndarray  # (w, x, y, z) body -> NED
+    R: np.ndarray  # the same rotation as a matrix (eq. 1)
     body_rates: np.ndarray
     landed: bool
 
 
 def _as_state(meas: Measurement | np.ndarray) -> _FlightState:
     if isinstance(meas, Measurement):
-        return _FlightState(np.asarray(meas.position, float), np.asarray(meas.velocity, float),
-                            np.asarray(meas.euler, float), Rotation.from_quat(meas.q, scalar_first=True),
+        e = np.asarray(meas.euler, float)
+        return _FlightState(np.asarray(meas.position, float), np.asarray(meas.velocity, float), e,
+                            np.asarray(meas.q, float), rotation_matrix(e[0], e[1], e[2]),
                             np.asarray(meas.body_rates, float), bool(meas.landed))
     x = np.asarray(meas, dtype=float)
     if x.shape != (12,):
         raise ValueError(f"expected a Measurement or a 12-state x (eq. 6), got shape {x.shape}")
-    rot = Rotation.from_euler("ZYX", [x[5], x[4], x[3]])
-    return _FlightState(x[0:3], x[6:9], x[3:6], rot, euler_rates_to_body_rates(x[3], x[4], x[9:12]),
-                        bool(x[2] >= 0.0))
+    q = Rotation.from_euler("ZYX", [x[5], x[4], x[3]]).as_quat(scalar_first=True)
+    return _FlightState(x[0:3], x[6:9], x[3:6], q, rotation_matrix(x[3], x[4], x[5]),
+                        euler_rates_to_body_rates(x[3], x[4], x[9:12]), bool(x[2] >= 0.0))
 
 
-def attitude_from_thrust_vector(body_z: np.ndarray, yaw: float) -> Rotation:
-    """Attitude whose body z axis (NED) is *body_z* and whose heading is *yaw* (PX4 bodyzToAttitude)."""
+def attitude_from_thrust_vector(body_z: np.ndarray, yaw: float) -> np.ndarray:
+    """Attitude (w, x, y, z) whose body z axis (NED) is *body_z* and whose heading is *yaw*
+    (PX4 bodyzToAttitude)."""
     body_z = body_z / np.linalg.norm(body_z)
     y_c = np.array([-math.sin(yaw), math.cos(yaw), 0.0])
-    body_x = np.cross(y_c, body_z)
+    body_x = _cross(y_c, body_z)
     if body_z[2] < 0.0:
         body_x = -body_x
     n = np.linalg.norm(body_x)
@@ -142,8 +157,8 @@ def attitude_from_thrust_vector(body_z: np.ndarray, yaw: float) -> Rotation:
         body_x = np.array([0.0, 0.0, 1.0])
         n = 1.0
     body_x = body_x / n
-    body_y = np.cross(body_z, body_x)
-    return Rotation.from_matrix(np.column_stack([body_x, body_y, body_z]))
+    body_y = _cross(body_z, body_x)
+    return Rotation.from_matrix(np.column_stack([body_x, body_y, body_z])).as_quat(scalar_first=True)
 
 
 class FlightController:
@@ -157,6 +172,7 @@ class FlightController:
         self.gains = gains or FlightControlGains()
         self.rate_hz = float(rate_hz)
         self._mixer = motor_mixer_matrix(params)
+        self._mixer_inv = np.linalg.inv(self._mixer)
         self._w2_lo = params.rotor_speed_min**2
         self._w2_hi = params.rotor_speed_max**2
         self._J = np.array([params.jx, params.jy, params.jz])
@@ -174,6 +190,9 @@ class FlightController:
         self._prev_rates: np.ndarray | None = None
         self._rate_d = np.zeros(3)
         self._prev_vel: np.ndarray | None = None
+        self._omega_r = 0.0
+        #: per torque axis, +1 / -1 when the mixer could not give the last torque asked in that direction
+        self._mix_limited = np.zeros(3)
         self._vel_d = np.zeros(3)
         self._yaw_sp: float | None = None
         self._land_xy: np.ndarray | None = None
@@ -208,11 +227,11 @@ class FlightController:
         if isinstance(setpoint, IdleSetpoint):
             self._vel_int[:] = 0.0
             self._rate_int[:] = 0.0
-            self._set_target(s.rot, np.zeros(3), 0.0)
+            self._set_target(s.q, np.zeros(3), 0.0)
             return np.zeros(4)
         if isinstance(setpoint, ActuatorSetpoint):
             u = setpoint.wrench(self.params)
-            self._set_target(s.rot, np.zeros(3), setpoint.controls[3])
+            self._set_target(s.q, np.zeros(3), setpoint.controls[3])
             return self.mix(u)
         ff = np.zeros(3)
         if isinstance(setpoint, (PositionSetpoint, LandSetpoint)):
@@ -220,12 +239,16 @@ class FlightController:
                 # touched down: motors to idle (the autopilot disarms on landing)
                 self._vel_int[:] = 0.0
                 self._rate_int[:] = 0.0
-                self._set_target(s.rot, np.zeros(3), 0.0)
+                self._set_target(s.q, np.zeros(3), 0.0)
                 return np.zeros(4)
             q_sp, thrust = self._position_control(dt, s, setpoint)
-            rates_sp = self._attitude_control(s, q_sp)
+            yaw_rate = getattr(setpoint, "yaw_rate", None)
+            if yaw_rate is not None and getattr(setpoint, "yaw", None) is None:
+                # yaw-rate feed-forward about the NED z axis, in body axes (PX4 mc_att_control)
+                ff = s.R[2, :] * yaw_rate  # R^T (0, 0, 1)
+            rates_sp = self._attitude_control(s, q_sp, ff)
         elif isinstance(setpoint, AttitudeSetpoint):
-            q_sp = Rotation.from_quat(setpoint.q, scalar_first=True)
+            q_sp = np.asarray(setpoint.q, dtype=float)
             thrust = setpoint.thrust
             if setpoint.body_rates is not None:
                 ff = np.asarray(setpoint.body_rates)
@@ -236,7 +259,7 @@ class FlightController:
         else:
             raise SetpointError(f"unknown setpoint type {type(setpoint).__name__}")
         torque = self._rate_control(dt, s, rates_sp, thrust)
-        self._set_target(q_sp if q_sp is not None else s.rot, rates_sp, thrust)
+        self._set_target(q_sp if q_sp is not None else s.q, rates_sp, thrust)
         u = np.array([-thrust * self.params.thrust_max_n, *torque])
         return self.mix(u)
 
@@ -248,8 +271,8 @@ class FlightController:
         self._land_xy = None
         self._kind = kind
 
-    def _set_target(self, rot: Rotation, rates: np.ndarray, thrust: float) -> None:
-        q = rot.as_quat(canonical=True, scalar_first=True)
+    def _set_target(self, q: np.ndarray, rates: np.ndarray, thrust: float) -> None:
+        q = _canonical(q)
         self.last_attitude_target = AttitudeTarget(tuple(float(v) for v in q),
                                                    tuple(float(v) for v in rates), float(thrust))
         self.last_rate_setpoint = np.asarray(rates, dtype=float)
@@ -257,7 +280,7 @@ class FlightController:
     # --- position and velocity (mc_pos_control) ----------------------------------------------------------
 
     def _position_control(self, dt: float, s: _FlightState, sp: PositionSetpoint | LandSetpoint
-                          ) -> tuple[Rotation, float]:
+                          ) -> tuple[np.ndarray, float]:
         g = self.gains
         yaw_now = float(s.euler[2])
         if isinstance(sp, LandSetpoint):
@@ -287,7 +310,7 @@ class FlightController:
         return self._velocity_control(dt, s, vel_sp, self._yaw_sp)
 
     def _velocity_control(self, dt: float, s: _FlightState, vel_sp: np.ndarray, yaw_sp: float
-                          ) -> tuple[Rotation, float]:
+                          ) -> tuple[np.ndarray, float]:
         g = self.gains
         grav = self.params.g
         hover = self._hover_thrust
@@ -335,27 +358,26 @@ class FlightController:
 
     # --- attitude (mc_att_control) ------------------------------------------------------------------------
 
-    def _attitude_control(self, s: _FlightState, q_sp: Rotation, ff: np.ndarray | None = None) -> np.ndarray:
-        """Body-rate setpoint from the quaternion error, roll/pitch first, yaw weighted (PX4)."""
+    def _attitude_control(self, s: _FlightState, q_sp: np.ndarray,
+                          ff: np.ndarray | None = None) -> np.ndarray:
+        """Body-rate setpoint from the quaternion error, roll/pitch first, yaw weighted (PX4
+        AttitudeControl::update)."""
         g = self.gains
-        q = s.rot
-        e_z = q.as_matrix()[:, 2]
-        e_z_d = q_sp.as_matrix()[:, 2]
-        axis = np.cross(e_z, e_z_d)
-        sin_a, cos_a = float(np.linalg.norm(axis)), float(np.dot(e_z, e_z_d))
-        if sin_a < 1e-9 and cos_a < 0:  # opposite thrust directions: full attitude control
-            qd_red = q_sp
-        else:
-            angle = math.atan2(sin_a, cos_a)
-            rv = axis / sin_a * angle if sin_a > 1e-12 else np.zeros(3)
-            qd_red = Rotation.from_rotvec(rv) * q
-        q_mix = (qd_red.inv() * q_sp).as_quat(canonical=True, scalar_first=True)
+        q = s.q
+        qd = q_sp
+        # reduced attitude: turn the thrust axis the shortest way, ignoring yaw
+        e_z = s.R[:, 2]
+        e_z_d = _dcm_z(qd)
+        qd_red = _qmul(_shortest_arc(e_z, e_z_d), q)
+        if abs(qd_red[1]) > 1 - 1e-5 or abs(qd_red[2]) > 1 - 1e-5:
+            qd_red = qd  # thrust axes opposite: full attitude control
+        # mix in the yaw part with weight MC_YAW_WEIGHT
+        q_mix = _canonical(_qmul(_qconj(qd_red), qd))
         w = min(max(q_mix[0], -1.0), 1.0)
         z = min(max(q_mix[3], -1.0), 1.0)
-        yaw_part = Rotation.from_quat([math.cos(g.yaw_weight * math.acos(w)), 0.0, 0.0,
-                                       math.sin(g.yaw_weight * math.asin(z))], scalar_first=True)
-        qd = qd_red * yaw_part
-        qe = (q.inv() * qd).as_quat(canonical=True, scalar_first=True)
+        qd = _qmul(qd_red, np.array([math.cos(g.yaw_weight * math.acos(w)), 0.0, 0.0,
+                                     math.sin(g.yaw_weight * math.asin(z))]))
+        qe = _canonical(_qmul(_qconj(q), qd))
         eq = 2.0 * qe[1:]
         kp = np.array([g.att_p_roll, g.att_p_pitch, g.att_p_yaw / max(g.yaw_weight, 1e-3)])
         rates = eq * kp
@@ -372,18 +394,31 @@ class FlightController:
         ki = np.array([g.rate_i_rp, g.rate_i_rp, g.rate_i_yaw])
         kd = np.array([g.rate_d_rp, g.rate_d_rp, g.rate_d_yaw])
         rates = s.body_rates
+        phi, theta = float(s.euler[0]), float(s.euler[1])
         if self._prev_rates is not None:
             a = _lowpass_alpha(g.d_cutoff_hz, dt)
             self._rate_d = self._rate_d + a * ((rates - self._prev_rates) / dt - self._rate_d)
         self._prev_rates = rates.copy()
         err = rates_sp - rates
         alpha = kp * err + self._rate_int - kd * self._rate_d
-        torque = self._J * alpha + np.cross(rates, self._J * rates)
+        # body angular acceleration -> Euler-angle acceleration (omega = W(eta) eta', so
+        # eta'' = W^-1 (omega' - W' eta')) -> torque through eq. 5 (estimated model)
+        eta_d = body_rates_to_euler_rates(phi, theta, rates)
+        eps = 1e-6
+        w_dot_eta_d = (euler_rates_to_body_rates(phi + eps * eta_d[0], theta + eps * eta_d[1], eta_d)
+                       - rates) / eps
+        euler_acc = body_rates_to_euler_rates(phi, theta, alpha - w_dot_eta_d)
+        x_est = np.zeros(12)
+        x_est[3:6] = s.euler
+        x_est[9:12] = eta_d
+        drift = dynamics(x_est, np.zeros(4), self.params, omega_r=self._omega_r)[9:12]
+        torque = self._J * (euler_acc - drift)
         if s.landed and thrust < self._hover_thrust:
             self._rate_int[:] = 0.0  # PX4 resets the rate integrators while landed
         else:
             lim = g.rate_int_lim * self._torque_max / self._J
-            saturated = np.abs(torque) >= self._torque_max
+            # no integration towards a limit: torque maxima or the mixer's desaturation last period
+            saturated = (np.abs(torque) >= self._torque_max) | (self._mix_limited == np.sign(torque))
             grow = ~(saturated & (np.sign(err) == np.sign(torque)))
             self._rate_int = np.clip(self._rate_int + np.where(grow, ki * err * dt, 0.0), -lim, lim)
         return np.clip(torque, -self._torque_max, self._torque_max)
@@ -396,10 +431,10 @@ class FlightController:
         fit as much yaw as possible. Returns the achievable wrench."""
         u = np.asarray(u, dtype=float)
         lo, hi = self._w2_lo, self._w2_hi
-        t_part = np.linalg.solve(self._mixer, [u[0], 0.0, 0.0, 0.0])
-        rp = np.linalg.solve(self._mixer, [0.0, u[1], u[2], 0.0])
-        yw = np.linalg.solve(self._mixer, [0.0, 0.0, 0.0, u[3]])
-        t = float(t_part[0])  # identical for the four rotors
+        inv = self._mixer_inv
+        t = float(inv[0, 0] * u[0])  # collective: identical for the four rotors
+        rp = inv[:, 1] * u[1] + inv[:, 2] * u[2]
+        yw = inv[:, 3] * u[3]
         span = float(rp.max() - rp.min())
         if span > hi - lo:
             rp = rp * (hi - lo) / span
@@ -407,12 +442,61 @@ class FlightController:
         base = t + rp
         k = 1.0
         for b, y in zip(base, yw):
-            if y > 0:
+            if y > 1e-12:
                 k = min(k, (hi - b) / y)
-            elif y < 0:
+            elif y < -1e-12:
                 k = min(k, (lo - b) / y)
         w2 = base + max(k, 0.0) * yw
-        return self._mixer @ w2
+        self._omega_r = net_rotor_speed(np.sqrt(np.maximum(w2, 0.0)))
+        out = self._mixer @ w2
+        short = np.abs(out[1:]) < np.abs(u[1:]) - 1e-9
+        self._mix_limited = np.where(short, np.sign(u[1:]), 0.0)
+        return out
+
+
+# Small quaternion helpers (w, x, y, z; Hamilton product, body -> NED). scipy's Rotation does the same
+# but costs tens of microseconds per operation on single rotations, and these run every control
+# period; tests check them against scipy.spatial.transform.Rotation.
+
+
+def _qmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hamilton product a * b."""
+    aw, ax, ay, az = a
+    bw, bx, by, bz = b
+    return np.array([aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
+                     aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw])
+
+
+def _qconj(q: np.ndarray) -> np.ndarray:
+    return np.array([q[0], -q[1], -q[2], -q[3]])
+
+
+def _canonical(q: np.ndarray) -> np.ndarray:
+    """The same rotation with w >= 0, unit norm."""
+    q = np.asarray(q, dtype=float)
+    q = q / math.sqrt(float(q @ q))
+    return -q if q[0] < 0 else q
+
+
+def _dcm_z(q: np.ndarray) -> np.ndarray:
+    """Third column of the rotation matrix of q: the body z axis in NED."""
+    w, x, y, z = q
+    return np.array([2.0 * (w * y + x * z), 2.0 * (y * z - w * x), w * w - x * x - y * y + z * z])
+
+
+def _shortest_arc(v1: np.ndarray, v2: np.ndarray) -> np.ndarray:
+    """The smallest rotation taking direction v1 to direction v2 (PX4 Quaternion(src, dst))."""
+    cr = _cross(v1, v2)
+    dt = float(v1 @ v2)
+    if float(cr @ cr) < 1e-12 and dt < 0:  # opposite: half turn about any perpendicular axis
+        axis = _cross(v1, np.array([1.0, 0.0, 0.0]) if abs(v1[0]) < 0.9 else np.array([0.0, 1.0, 0.0]))
+        return _canonical(np.array([0.0, *axis]))
+    return _canonical(np.array([dt + math.sqrt(float(v1 @ v1) * float(v2 @ v2)), *cr]))
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a x b for 3-vectors (``np.cross`` costs ~15 us per call on 3-vectors; this runs every period)."""
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
 
 
 def _limit_tilt(body_z: np.ndarray, tilt_max: float) -> np.ndarray:

@@ -207,7 +207,10 @@ class TruthVehicle:
         self.events_t0: float | None = None
         self.steps = 0
         self._accel_ned = np.zeros(3)
-        self._samples: deque[Measurement] = deque()
+        self._noisy_sensors = any(dataclasses.astuple(self.config.noise))
+        #: sensor samples, oldest first: (time, x, rotor speeds, accel NED, landed) or a Measurement
+        #: once read (built lazily: most physics steps are never looked at)
+        self._samples: deque[tuple | Measurement] = deque()
         self._record()
 
     # --- set-up -------------------------------------------------------------------------------------
@@ -377,20 +380,26 @@ class TruthVehicle:
 
     # --- sensing --------------------------------------------------------------------------------------
 
+    def _snapshot(self) -> tuple:
+        return (self.t, self.x.copy(), self.rotor_speeds.copy(), self._accel_ned.copy(), self.landed)
+
+    def _measurement_of(self, snap: tuple) -> Measurement:
+        t, x, rotor_speeds, accel_ned, landed = snap
+        R = rotation_matrix(x[3], x[4], x[5])
+        accel = R.T @ (accel_ned - self.params.g * GRAVITY_NED)
+        return Measurement(
+            time_s=t, position=x[0:3], velocity=x[6:9], euler=x[3:6],
+            q=euler_to_quaternion(x[3:6]), body_rates=euler_rates_to_body_rates(x[3], x[4], x[9:12]),
+            accel=accel, rotor_speeds=rotor_speeds, landed=landed,
+        )
+
     def truth(self) -> Measurement:
         """The exact current state as a :class:`Measurement` (no noise, no latency)."""
-        x = self.x
-        R = rotation_matrix(x[3], x[4], x[5])
-        accel = R.T @ (self._accel_ned - self.params.g * GRAVITY_NED)
-        return Measurement(
-            time_s=self.t, position=x[0:3].copy(), velocity=x[6:9].copy(), euler=x[3:6].copy(),
-            q=euler_to_quaternion(x[3:6]), body_rates=euler_rates_to_body_rates(x[3], x[4], x[9:12]),
-            accel=accel, rotor_speeds=self.rotor_speeds.copy(), landed=self.landed,
-        )
+        return self._measurement_of(self._snapshot())
 
     def _noisy(self, m: Measurement) -> Measurement:
         nz = self.config.noise
-        if not any(dataclasses.astuple(nz)):
+        if not self._noisy_sensors:
             return m
         r = self._rng
         euler = m.euler + nz.attitude_rad * r.standard_normal(3)
@@ -402,14 +411,21 @@ class TruthVehicle:
         )
 
     def _record(self) -> None:
-        self._samples.append(self._noisy(self.truth()))
+        self._samples.append(self._snapshot())
         cutoff = self.t - self.config.latency_s + 1e-9
-        while len(self._samples) > 1 and self._samples[1].time_s <= cutoff:
+        while len(self._samples) > 1 and _sample_time(self._samples[1]) <= cutoff:
             self._samples.popleft()
 
     def measurement(self) -> Measurement:
         """The sensor reading the autopilot has now: noisy as configured and ``latency_s`` old
-        (``time_s`` is the instant it describes)."""
-        if self.config.latency_s <= 0:
-            return self._samples[-1]
-        return self._samples[0]
+        (``time_s`` is the instant it describes). Repeated calls between steps return the same reading."""
+        i = -1 if self.config.latency_s <= 0 else 0
+        s = self._samples[i]
+        if not isinstance(s, Measurement):
+            s = self._noisy(self._measurement_of(s))
+            self._samples[i] = s
+        return s
+
+
+def _sample_time(s: tuple | Measurement) -> float:
+    return s.time_s if isinstance(s, Measurement) else s[0]
