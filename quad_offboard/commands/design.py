@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 from rich.console import Console
+from rich.markup import escape
 from rich.table import Table
 
 from quad_offboard.design.nominal import DesignError
@@ -108,6 +109,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--plant", choices=PLANT_KINDS, default="thrust-torque",
                         help="thrust-torque: u = [F_z, M_x, M_y, M_z] (eq. 9-16); rates: u = [F_z, p, q, r] "
                         "behind an autopilot's rate loop")
+    parser.add_argument("--interactor", choices=("diagonal", "triangular"), default="diagonal",
+                        help="diagonal: xi(s) = diag{s^l_i} as in the paper; triangular: "
+                        "xi(s) = diag{s^l_i} T with T unit lower triangular, designing on y~ = T y "
+                        "(needed at tilted points)")
     parser.add_argument("--poles", type=parse_numbers("--poles", negative=True), default=[-2.0], metavar="P",
                         help="reference-model pole for every row, or one per output as --poles=-1,-2,-2,-1 "
                         "(default -2, eq. 54-55)")
@@ -150,7 +155,8 @@ def run(args: argparse.Namespace) -> int:
     except DesignError as exc:
         return _usage_error(str(exc))
     gamma = None if args.gamma is None else (args.gamma[0] if len(args.gamma) == 1 else args.gamma)
-    rep = design_report(plant, poles, gamma, params=params, spec=spec, matching_pole=args.matching_pole[0])
+    rep = design_report(plant, poles, gamma, params=params, spec=spec, matching_pole=args.matching_pole[0],
+                        interactor=args.interactor)
     data = rep.to_dict()
     data["vehicle"] = params.name
     if args.json == "-":
@@ -231,7 +237,7 @@ def render(rep: DesignReport, vehicle: str, console: Console) -> None:
     g.add_column("")
     for name in p.input_names:
         g.add_column(name, justify="right")
-    for name, row in zip(p.output_names, rep.transfer):
+    for name, row in zip(rep.transfer_names or p.output_names, rep.transfer):
         g.add_row(name, *row)
     console.print(g)
 
@@ -240,12 +246,19 @@ def render(rep: DesignReport, vehicle: str, console: Console) -> None:
     checks.add_column("result")
     checks.add_column("detail", overflow="fold")
     for c in rep.checks:
-        checks.add_row(c.name, "[green]pass[/green]" if c.passed else "[red]FAIL[/red]", c.detail)
+        checks.add_row(c.name, "[green]pass[/green]" if c.passed else "[red]FAIL[/red]", escape(c.detail))
     console.print(checks)
 
+    if rep.T is not None:
+        console.print(matrix_table("Lower-triangular interactor xi(s) = diag{s^l_i} T: T", rep.T,
+                                   p.output_names, list(rep.transfer_names)))
+        outs = escape(str(list(p.output_names)))
+        console.print(f"The design below is for the outputs y~ = T y = {outs}; from r to y the loop is "
+                      "T^-1 xi_m^-1(s), so feed r = diag{d_i(s)} T y_d.")
     if rep.degrees is not None:
-        console.print(f"Interactor xi(s) = diag{{{', '.join(f's^{l}' for l in rep.degrees)}}}, "
-                      f"degrees l_i = {rep.degrees} (from the Markov parameters c_i A^(k-1) B)")
+        shape = "diag{" + ", ".join(f"s^{l}" for l in rep.degrees) + "}" + (" T" if rep.T is not None else "")
+        console.print(f"Interactor xi(s) = {shape}, degrees l_i = {rep.degrees} (from the Markov parameters "
+                      "c_i A^(k-1) B)")
     if rep.Kp is not None:
         console.print(matrix_table("K_p = lim xi(s) G(s) (eq. 52-53)", rep.Kp, p.output_names, p.input_names))
         console.print(f"det K_p = {np.linalg.det(rep.Kp):.10g}")
@@ -283,7 +296,7 @@ def render(rep: DesignReport, vehicle: str, console: Console) -> None:
         console.print(f"G_c(s) = C (sI - A_p - B_p K_x)^-1 B_p K_r vs xi_m^-1(s) (eq. 25, 59): max deviation "
                       f"{rep.gc_deviation:.3g} over s in {{0, 0.5, j, -1+2j, 3-j, 10j}}")
     for key, msg in rep.errors.items():
-        console.print(f"[red]{key}: {msg}[/red]")
+        console.print(f"[red]{key}: {escape(msg)}[/red]")
     m = rep.matching
     if m is not None:
         worst = [n for n, r in zip(p.state_names, m.row_residuals) if r > 1e-9 * max(1.0, m.residual)]

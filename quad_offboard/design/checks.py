@@ -214,10 +214,11 @@ def _dependent_rows(plant: LinearPlant, Kp: np.ndarray, degrees: Sequence[int]) 
     tilted = plant.kind in ("thrust-torque", "rates") and np.any(np.abs(plant.x_hat[3:5]) > 1e-9)
     if tilted:
         msg += (" At a tilted operating point the thrust F_z moves x and y directly (relative degree 2), "
-                "as it moves z: design at a level point (phi = theta = 0) or use a non-diagonal interactor")
+                "as it moves z: design at a level point (phi = theta = 0) or use the lower-triangular "
+                "interactor xi(s) = diag{s^l_i} T (quad-offboard design --interactor triangular)")
     else:
-        msg += (" Choose outputs that each reach an independent input combination, or a non-diagonal "
-                "interactor")
+        msg += (" Choose outputs that each reach an independent input combination, or try the "
+                "lower-triangular interactor (--interactor triangular)")
     return msg
 
 

@@ -22,6 +22,7 @@ from quad_offboard.design.closed_loop import (
     gc_deviation,
     pole_scatter,
 )
+from quad_offboard.design.interactor import transformed_plant, triangular_interactor
 from quad_offboard.design.lds import lds_decomposition, leading_principal_minors
 from quad_offboard.design.matching import MatchingResult, decoupled_reference_model, matching_condition
 from quad_offboard.design.nominal import DesignError, NominalDesign, high_frequency_gain, nominal_design
@@ -182,7 +183,11 @@ class DesignReport:
     zeros: np.ndarray | None = None
     matching: MatchingResult | None = None
     matching_pole: float = -2.0
+    interactor: str = "diagonal"
+    T: np.ndarray | None = None
     errors: dict[str, str] = field(default_factory=dict)
+    #: names of the original outputs y (rows of ``transfer`` and columns of T)
+    transfer_names: tuple[str, ...] = ()
 
     @property
     def equilibrium(self) -> bool | None:
@@ -195,7 +200,7 @@ class DesignReport:
     def passed(self) -> bool:
         """The nominal design exists and verifies: conditions (1)-(3) hold, G_c = xi_m^-1 and the
         closed-loop characteristic polynomial is prod d_i(s) (zeros included), both to VERIFY_TOL."""
-        return (self.design is not None and "design" not in self.errors
+        return (self.design is not None and "design" not in self.errors and "interactor" not in self.errors
                 and self.gc_deviation is not None and self.gc_deviation < VERIFY_TOL
                 and self.char_poly_deviation is not None and self.char_poly_deviation < VERIFY_TOL)
 
@@ -230,6 +235,8 @@ class DesignReport:
             "C": _list(p.C),
             **{k: _list(v) for k, v in sub.items()},
             "transfer_matrix": self.transfer,
+            "interactor": self.interactor,
+            "interactor_T": _list(self.T) if self.T is not None else None,
             "interactor_degrees": self.degrees,
             "high_frequency_gain": _list(self.Kp) if self.Kp is not None else None,
             "high_frequency_gain_det": float(np.linalg.det(self.Kp)) if self.Kp is not None else None,
@@ -295,18 +302,34 @@ def _submatrices(plant: LinearPlant) -> dict[str, np.ndarray]:
 
 def design_report(plant: LinearPlant, poles: Sequence[float] | float = -2.0,
                   gamma: Sequence[float] | float | None = None, params: VehicleParams | None = None,
-                  spec: OperatingPointSpec | None = None, matching_pole: float = -2.0) -> DesignReport:
+                  spec: OperatingPointSpec | None = None, matching_pole: float = -2.0,
+                  interactor: str = "diagonal") -> DesignReport:
     """Run the design of §3-4.1 on *plant*; failures are recorded in the report, not raised.
 
     *gamma* are the free LDS gains (default |Delta_i / Delta_i-1|, the paper's §4.2 choice).
+    ``interactor="triangular"`` designs on the outputs y~ = T y of
+    :func:`~quad_offboard.design.interactor.triangular_interactor` (tilted operating points); the
+    report's plant is then the transformed one and ``T`` is set. G(s) is shown for the original y.
     """
     spec = spec or OperatingPointSpec()
     f_hat = operating_point_residual(params, plant, spec.omega_r) if params is not None else None
-    checks = plant_checks(plant)
     columns = [transfer_column(plant, j) for j in range(plant.m)]
     transfer = [[format_transfer(*columns[j][i]) for j in range(plant.m)] for i in range(plant.C.shape[0])]
+    errors: dict[str, str] = {}
+    T = None
+    original_names = tuple(plant.output_names)
+    if interactor == "triangular":
+        try:
+            T, _ = triangular_interactor(plant)
+            plant = transformed_plant(plant, T)
+        except DesignError as exc:
+            errors["interactor"] = str(exc)
+    elif interactor != "diagonal":
+        raise DesignError(f"unknown interactor {interactor!r}: choose 'diagonal' or 'triangular'")
+    checks = plant_checks(plant)
     rep = DesignReport(plant=plant, operating_point=spec, f_hat=f_hat, checks=checks, transfer=transfer,
-                       matching_pole=matching_pole)
+                       matching_pole=matching_pole, interactor=interactor, T=T, errors=errors,
+                       transfer_names=original_names)
     by_name = {c.name: c for c in checks}
     zero_data = by_name["minimum_phase"].data.get("zeros")
     if by_name["minimum_phase"].passed or zero_data:
