@@ -139,8 +139,9 @@ def _as_state(meas: Measurement | np.ndarray) -> _FlightState:
     x = np.asarray(meas, dtype=float)
     if x.shape != (12,):
         raise ValueError(f"expected a Measurement or a 12-state x (eq. 6), got shape {x.shape}")
-    q = Rotation.from_euler("ZYX", [x[5], x[4], x[3]]).as_quat(scalar_first=True)
-    return _FlightState(x[0:3], x[6:9], x[3:6], q, rotation_matrix(x[3], x[4], x[5]),
+    R = rotation_matrix(x[3], x[4], x[5])
+    q = Rotation.from_matrix(R, assume_valid=True).as_quat(scalar_first=True)
+    return _FlightState(x[0:3], x[6:9], x[3:6], q, R,
                         euler_rates_to_body_rates(x[3], x[4], x[9:12]), bool(x[2] >= 0.0))
 
 
@@ -158,7 +159,9 @@ def attitude_from_thrust_vector(body_z: np.ndarray, yaw: float) -> np.ndarray:
         n = 1.0
     body_x = body_x / n
     body_y = _cross(body_z, body_x)
-    return Rotation.from_matrix(np.column_stack([body_x, body_y, body_z])).as_quat(scalar_first=True)
+    # orthonormal by construction: skip scipy's (costly) validity check
+    return Rotation.from_matrix(np.column_stack([body_x, body_y, body_z]),
+                                assume_valid=True).as_quat(scalar_first=True)
 
 
 class FlightController:

@@ -175,7 +175,8 @@ class Measurement:
 
 def euler_to_quaternion(euler: np.ndarray) -> np.ndarray:
     """(roll, pitch, yaw) ZYX -> quaternion (w, x, y, z) of R of eq. 1."""
-    return Rotation.from_euler("ZYX", [euler[2], euler[1], euler[0]]).as_quat(scalar_first=True)
+    R = rotation_matrix(euler[0], euler[1], euler[2])
+    return Rotation.from_matrix(R, assume_valid=True).as_quat(scalar_first=True)
 
 
 class TruthVehicle:

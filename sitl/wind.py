@@ -119,19 +119,18 @@ class DrydenWind:
         c, s = math.cos(heading), math.sin(heading)
         #: columns: u, v, w axes in NED
         self.axes_ned = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-        self._blocks = []
         self._gust = np.zeros(3)
+        self._x: np.ndarray | None = None
         if cfg.gusty:
-            for num, den in dryden_transfer_functions(cfg):
-                Ad, Qd, C, P = discretise_shaping_filter(num, den, dt)
-                Lq = _psd_sqrt(Qd)
-                x0 = _psd_sqrt(P) @ rng.standard_normal(Ad.shape[0])
-                self._blocks.append([Ad, Lq, C.ravel(), x0])
-            self._update_gust()
-
-    def _update_gust(self) -> None:
-        g = np.array([float(C @ x) for _, _, C, x in self._blocks])
-        self._gust = self.axes_ned @ g
+            # the three filters as one block-diagonal system (one product and one draw per step)
+            parts = [discretise_shaping_filter(num, den, dt) for num, den in dryden_transfer_functions(cfg)]
+            self._Ad = linalg.block_diag(*[p[0] for p in parts])
+            self._Lq = _psd_sqrt(linalg.block_diag(*[p[1] for p in parts]))
+            # output in NED directly: C (one row per axis u, v, w) rotated into NED
+            self._C = self.axes_ned @ linalg.block_diag(*[p[2] for p in parts])
+            P_ss = linalg.block_diag(*[p[3] for p in parts])
+            self._x = _psd_sqrt(P_ss) @ rng.standard_normal(P_ss.shape[0])
+            self._gust = self._C @ self._x
 
     @property
     def velocity_ned(self) -> np.ndarray:
@@ -140,12 +139,10 @@ class DrydenWind:
 
     def step(self) -> np.ndarray:
         """Advance the gust filters by ``dt`` and return the wind velocity in NED."""
-        if self._blocks:
-            for blk in self._blocks:
-                Ad, Lq, _, x = blk
-                blk[3] = Ad @ x + Lq @ self._rng.standard_normal(x.shape[0])
-            self._update_gust()
-        return self.velocity_ned
+        if self._x is not None:
+            self._x = self._Ad @ self._x + self._Lq @ self._rng.standard_normal(self._x.shape[0])
+            self._gust = self._C @ self._x
+        return self._mean + self._gust
 
     def sample(self, n: int) -> np.ndarray:
         """The next *n* wind velocities (n x 3, NED), advancing the filters."""
