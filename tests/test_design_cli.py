@@ -95,3 +95,9 @@ def test_report_and_json_file_via_subprocess(tmp_path):
     for text in ("rank 12 of 12", "490 / s^4", "det K_p = -8003333.333", "no K_x exists", "design verified"):
         assert text in proc.stdout
     assert json.loads(out.read_text())["interactor_degrees"] == [2, 4, 4, 2]
+
+
+def test_unwritable_json_path_is_a_clear_error(capsys, tmp_path):
+    rc = main(["design", "--json", str(tmp_path / "no-such-dir" / "d.json")])
+    assert rc == 2
+    assert "cannot write" in capsys.readouterr().err

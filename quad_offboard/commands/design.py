@@ -166,7 +166,10 @@ def run(args: argparse.Namespace) -> int:
     else:
         render(rep, params.name, Console(highlight=False, width=None if sys.stdout.isatty() else 120))
         if args.json:
-            Path(args.json).write_text(json.dumps(data, indent=1) + "\n")
+            try:
+                Path(args.json).write_text(json.dumps(data, indent=1) + "\n")
+            except OSError as exc:
+                return _usage_error(f"--json {args.json}: cannot write ({exc.strerror or exc})")
     return 0 if rep.passed else 1
 
 
