@@ -8,7 +8,6 @@ processes with timeouts and kills them on every exit.
 from __future__ import annotations
 
 import json
-import math
 import os
 import signal
 import subprocess
@@ -22,12 +21,13 @@ from quad_offboard.logs.controller_log import read_controller_log
 from quad_offboard.service.sitl_process import SitlProcess, start_sitl
 
 FLY_TIMEOUT_S = 90.0
+CONTROLLER = os.environ.get("QUAD_E2E_CONTROLLER", "recommended")
 
 
 def fly_command(sitl: SitlProcess, scenario: str, tmp: Path, *extra: str) -> list[str]:
     return [sys.executable, "-m", "quad_offboard", "fly", "--connect", sitl.url, "--scenario", scenario,
-            "--lockstep", "--headless", "--end", "hold", "--log", str(tmp / "log"),
-            "--json", str(tmp / "fly.json"), *extra]
+            "--lockstep", "--headless", "--end", "hold", "--controller", CONTROLLER,
+            "--log", str(tmp / "log"), "--json", str(tmp / "fly.json"), *extra]
 
 
 def run_fly(sitl: SitlProcess, scenario: str, tmp: Path,
@@ -38,7 +38,7 @@ def run_fly(sitl: SitlProcess, scenario: str, tmp: Path,
     return proc, doc
 
 
-def simulate_metrics(scenario: str, controller: str = "recommended",
+def simulate_metrics(scenario: str, controller: str = CONTROLLER,
                      plant_kind: str = "thrust-torque") -> dict:
     """The in-process simulation of the same scenario with the same controller preset."""
     import math as _m
@@ -74,11 +74,15 @@ def assert_metrics_agree(fly: dict, sim: dict) -> None:
 
 @pytest.fixture
 def sitl_factory(tmp_path):
+    """Start ``quad-sitl --lockstep --scenario S`` with ideal motors (motor_tau_s 0, like the truth of
+    ``simulate``; the SITL's default 20 ms motor lag alone moves the circle's RMS by about 6 %)."""
     started: list[SitlProcess] = []
+    ideal = tmp_path / "sitl-ideal-motors.yaml"
+    ideal.write_text("physics:\n  motor_tau_s: 0.0\n")
 
     def start(scenario: str, lockstep: bool = True, extra: tuple[str, ...] = ()) -> SitlProcess:
         log = tmp_path / f"sitl{len(started)}.log"
-        sitl = start_sitl(scenario, lockstep=lockstep, extra=extra, log_path=log)
+        sitl = start_sitl(scenario, lockstep=lockstep, extra=("--config", str(ideal), *extra), log_path=log)
         started.append(sitl)
         return sitl
 
@@ -111,19 +115,16 @@ def test_lockstep_flight_matches_simulate(scenario, sitl_factory, tmp_path):
 
 @pytest.mark.slow
 def test_rates_output_flies_circle_on_the_sitl_rate_loop(sitl_factory, tmp_path):
-    results = {}
-    for controller in ("recommended", "fixed"):
-        sitl = sitl_factory("circle")
-        out = tmp_path / controller
-        out.mkdir()
-        proc, doc = run_fly(sitl, "circle", out, "--output", "rates", "--controller", controller)
-        assert proc.returncode == 0, proc.stderr[-3000:]
-        assert doc["output"] == "rates" and doc["failsafe"] is None
-        results[controller] = doc["rms_error_last4s_m"]
-    print(f"rates output, circle RMS over the last 4 s: recommended {results['recommended'] * 1e3:.3f} mm, "
-          f"fixed {results['fixed'] * 1e3:.3f} mm")
-    assert results["recommended"] < 0.05
-    assert math.isfinite(results["fixed"])
+    """SET_ATTITUDE_TARGET body rates + thrust, the MRAC designed on the rate plant, the SITL's own
+    PX4-like rate loop in between (bench/bench_fly.py --rates-circle compares it with ``fixed``)."""
+    sitl = sitl_factory("circle")
+    proc, doc = run_fly(sitl, "circle", tmp_path, "--output", "rates")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert doc["output"] == "rates" and doc["failsafe"] is None and not doc["diverged"]
+    rec = read_controller_log(tmp_path / "log" / "controller_log.csv")
+    assert rec.meta["plant_kind"] == "rates" and rec.input_names == ("F_z", "p", "q", "r")
+    print(f"rates output, circle RMS over the last 4 s: {doc['rms_error_last4s_m'] * 1e3:.3f} mm")
+    assert doc["rms_error_last4s_m"] < 0.02
 
 
 def _wait_rows(path: Path, rows: int, timeout: float, proc: subprocess.Popen) -> None:

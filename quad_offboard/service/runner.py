@@ -213,7 +213,7 @@ class FlightRunner:
         self.divergence: str | None = None
         self._phase: Phase = "stream"
         self.phase_since = 0.0
-        self._answered_ms: int | None = None  # lockstep: time_boot_ms of the last tick answered
+        self._answered_ms = -1  # lockstep: time_boot_ms of the last tick answered
         self._odometry_usec = -1
         self.flavour: handshake.Flavour = "px4"
         self.period_s = 1.0 / self.cfg.rate_hz
@@ -234,6 +234,7 @@ class FlightRunner:
         self.t_scenario = 0.0
         self.messages: list[str] = []
         self._loop_error: BaseException | None = None
+        self._closing = False
 
     @property
     def phase(self) -> Phase:
@@ -379,13 +380,15 @@ class FlightRunner:
         clock = None if self.req.lockstep else FixedRateClock(self.period_s, self.stats)
         loop = asyncio.get_running_loop()
         try:
-            while True:
+            while not self._closing:  # a flag as well as cancel(): wait_for() can swallow a cancellation
                 if self.req.lockstep and self.phase in ("paused", "idle"):
                     await asyncio.sleep(0.001)  # leave tick k unanswered: the SITL's time stands still
                     continue
                 sample = await self._next_sample(clock)
                 woke = loop.time()
                 phase = self.phase
+                if self._closing:
+                    break
                 if sample is None or getattr(sample, "x_p", None) is None:
                     continue  # the watchdog decides about missing telemetry
                 if self.req.lockstep:
@@ -690,11 +693,12 @@ class FlightRunner:
         finally:
             if self._loop_error is not None and code == EXIT_OK:
                 code, message = EXIT_ERROR, f"control loop failed: {self._loop_error!r}"
+            self._closing = True
             for task in (loop_task, watchdog):
                 task.cancel()
-            for task in (loop_task, watchdog):
-                with contextlib.suppress(asyncio.CancelledError):
-                    await task
+            done, pending = await asyncio.wait({loop_task, watchdog}, timeout=2.0)
+            if pending:
+                log.error("control loop did not stop within 2 s")
             remove_listener()
         self.note(logging.INFO if code == EXIT_OK else logging.ERROR, "%s (exit %d)", message, code)
         return self.result(code, message, confirmed)

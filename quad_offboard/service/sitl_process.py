@@ -36,8 +36,6 @@ class SitlProcess:
 
     proc: subprocess.Popen
     app_port: int
-    sitl_port: int
-    gcs_port: int
     ready_line: str
     log_path: Path | None = None
 
@@ -77,12 +75,15 @@ def _drain(proc: subprocess.Popen) -> None:
             threading.Thread(target=pump, args=(stream,), daemon=True).start()
 
 
-def sitl_command(scenario: str | None, lockstep: bool, sitl_port: int, app_port: int, gcs_port: int,
-                 gcs_remote_port: int, extra: Sequence[str] = ()) -> list[str]:
-    """``python -m sitl`` with the PX4-like offboard link bound to *sitl_port* and sending to *app_port*."""
-    cmd = [sys.executable, "-m", "sitl",
-           "--offboard-bind", f"127.0.0.1:{sitl_port}", "--offboard-remote", f"127.0.0.1:{app_port}",
-           "--gcs-bind", f"127.0.0.1:{gcs_port}", "--gcs-remote", f"127.0.0.1:{gcs_remote_port}"]
+def sitl_command(scenario: str | None, lockstep: bool, app_port: int, gcs_port: int = 0,
+                 gcs_remote_port: int | None = None, extra: Sequence[str] = ()) -> list[str]:
+    """``python -m sitl`` with the PX4-like offboard link on a free port, sending to *app_port*; the GCS
+    link binds *gcs_port* (0 = any) and sends to *gcs_remote_port* (None: no GCS link)."""
+    cmd = [sys.executable, "-m", "sitl", "--offboard-port", "0", "--offboard-remote", str(app_port)]
+    if gcs_remote_port is None:
+        cmd.append("--no-gcs")
+    else:
+        cmd += ["--gcs-port", str(gcs_port), "--gcs-remote", str(gcs_remote_port)]
     if scenario:
         cmd += ["--scenario", str(scenario)]
     if lockstep:
@@ -94,9 +95,8 @@ def start_sitl(scenario: str | None = None, lockstep: bool = False, extra: Seque
                ready_timeout: float = 20.0, log_path: Path | None = None,
                app_port: int | None = None) -> SitlProcess:
     """Start the SITL on free ports and wait for its ready line (raise :class:`SitlStartError`)."""
-    ports = [free_udp_port() for _ in range(3)]
     app = app_port or free_udp_port()
-    cmd = sitl_command(scenario, lockstep, ports[0], app, ports[1], ports[2], extra)
+    cmd = sitl_command(scenario, lockstep, app, extra=extra)
     stderr = open(log_path, "w") if log_path else subprocess.PIPE  # noqa: SIM115
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=stderr, stdin=subprocess.DEVNULL,
@@ -121,7 +121,7 @@ def start_sitl(scenario: str | None = None, lockstep: bool = False, extra: Seque
             seen.append(line.rstrip())
             if line.startswith(READY_PREFIX):
                 _drain(proc)
-                return SitlProcess(proc, app, ports[0], ports[1], line.strip(), log_path)
+                return SitlProcess(proc, app, line.strip(), log_path)
     finally:
         sel.close()
     err = ""
