@@ -28,12 +28,16 @@ INPUT_UNITS = {"F_z": "N", "M_x": "N m", "M_y": "N m", "M_z": "N m", "p": "rad/s
 
 
 def _style(k: int) -> dict:
-    return {"lw": 1.6 if k == 0 else 1.2, "ls": "-" if k == 0 else "--"}
+    return {"lw": 1.6 if k == 0 else 1.2, "ls": "-" if k == 0 else "--", "color": f"C{k}"}
 
 
 def _has_adaptation(records: Mapping[str, FlightRecord]) -> bool:
-    return any(any(np.any(np.isfinite(r.diagnostics.get(k, [np.nan]))) for k, _ in ADAPT_KEYS)
-               for r in records.values())
+    """True when some record carries adaptation diagnostics that move (not a PID, not only `fixed`)."""
+    for r in records.values():
+        v = r.diagnostics.get("theta_dev_norm")
+        if v is not None and np.any(np.isfinite(v)) and np.nanmax(np.abs(v)) > 0:
+            return True
+    return False
 
 
 def _title(records: Mapping[str, FlightRecord], what: str) -> str:
@@ -46,13 +50,16 @@ def _title(records: Mapping[str, FlightRecord], what: str) -> str:
 
 def _adaptation_row(axes, records: Mapping[str, FlightRecord]) -> None:
     for ax, (key, label) in zip(axes, ADAPT_KEYS):
+        drawn = False
         for k, (lbl, rec) in enumerate(records.items()):
             if key in rec.diagnostics:
                 ax.plot(rec.t, rec.diagnostics[key], label=lbl, **_style(k))
+                drawn = True
         ax.set_ylabel(label)
         ax.set_xlabel("time (s)")
         ax.grid(True, alpha=0.3)
-        ax.legend(fontsize=8)
+        if drawn:
+            ax.legend(fontsize=8)
 
 
 def plot_step(records: Mapping[str, FlightRecord], path: str | Path) -> Path:
