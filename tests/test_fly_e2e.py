@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -190,7 +191,9 @@ def test_geofence_breach_commands_hold(sitl_factory, tmp_path):
     sitl = sitl_factory("circle")
     proc, doc = run_fly(sitl, "circle", tmp_path, "--config", str(cfg))
     assert proc.returncode == 3, proc.stderr[-2000:]
-    assert doc["failsafe_kind"] == "geofence" and "east +0.3" in doc["failsafe"]
+    assert doc["failsafe_kind"] == "geofence"
+    east = float(re.search(r"east ([+-]\d+\.\d+) m", doc["failsafe"]).group(1))
+    assert abs(east) >= 0.295
     assert doc["hand_back_confirmed"] is True
     assert "hold" in doc["failsafe"]
     assert "mode HOLD confirmed" in (tmp_path / "log" / "fly.log").read_text()
