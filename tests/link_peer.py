@@ -3,7 +3,8 @@
 It speaks real MAVLink over a real socket/pty: heartbeats from the autopilot (sysid 1, compid 1,
 PX4 or ArduPilot), distractor heartbeats from a camera (1, 100) and from another vehicle (2, 1),
 COMMAND_LONG handling (drops the first N attempts of each command, sends decoy ACKs first),
-delayed TIMESYNC replies, telemetry of a fixed known state, and optional garbage bytes. On exit it
+delayed TIMESYNC replies, telemetry of a fixed known state, and optional garbage bytes; it exits
+after --duration s or at once on MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN with param1 = 2. On exit it
 prints one JSON line summarising what it received from the app.
 
 Usage: python link_peer.py --connect udpout:127.0.0.1:PORT [options]; for listening URLs
@@ -207,6 +208,9 @@ def main() -> int:
             elif cmd == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
                 if msg.param2 > 0:
                     tel_period = msg.param2 * 1e-6
+            elif cmd == mavlink.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN and int(msg.param1) == 2:
+                mav.command_ack_send(cmd, result)
+                break  # "shut down": the test is done with us
             elif cmd == mavlink.MAV_CMD_REQUEST_MESSAGE:
                 if int(msg.param1) == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
                     mav.autopilot_version_send(0, 1, 2, 3, 4, [0] * 8, [0] * 8, [0] * 8, 0, 0, 42)

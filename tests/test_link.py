@@ -41,6 +41,11 @@ async def peer(connect: str, *args: str, duration: float = 3.0, pass_fds: tuple 
             await proc.wait()
 
 
+async def shutdown_peer(session: AutopilotSession) -> None:
+    """Ask the peer to exit now (it ACKs MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN with param1 = 2 and stops)."""
+    assert await session.command_long(mavlink.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN, 2) == 0
+
+
 def free_tcp_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -109,19 +114,20 @@ async def _round_trip(conn: MavlinkConnection, proc) -> dict:
         hb = await session.wait_for(lambda h: h.armed, timeout=3.0)
         assert hb.armed and hb.mode == "POSCTL" and hb.system_status_name == "ACTIVE"
         assert session.heartbeat_age() < 1.0
+        await shutdown_peer(session)
     summary = await finish_peer(proc)
     ours = summary["heartbeats"][0]
     assert (ours["type"], ours["autopilot"], ours["sysid"], ours["compid"]) == (
         mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID, 1, 191)
-    assert conn.stats.rx_by_type["HEARTBEAT"] >= 3
-    assert conn.stats.tx_by_type["COMMAND_LONG"] == 1
+    assert conn.stats.rx_by_type["HEARTBEAT"] >= 2  # discovery, then the armed one
+    assert conn.stats.tx_by_type["COMMAND_LONG"] == 2  # arm, shutdown
     return summary
 
 
 def test_udpin_round_trip() -> None:
     async def main() -> None:
         async with MavlinkConnection.open("udpin://127.0.0.1:0") as conn:
-            async with peer(f"udpout:127.0.0.1:{conn.local_address[1]}", duration=2.0) as (proc, _):
+            async with peer(f"udpout:127.0.0.1:{conn.local_address[1]}", duration=6.0) as (proc, _):
                 await _round_trip(conn, proc)
 
     run(main())
@@ -129,7 +135,7 @@ def test_udpin_round_trip() -> None:
 
 def test_udpout_round_trip() -> None:
     async def main() -> None:
-        async with peer("udpin:127.0.0.1:0", duration=2.0) as (proc, port):
+        async with peer("udpin:127.0.0.1:0", duration=6.0) as (proc, port):
             async with MavlinkConnection.open(f"udpout://127.0.0.1:{port}") as conn:
                 await _round_trip(conn, proc)
 
@@ -138,7 +144,7 @@ def test_udpout_round_trip() -> None:
 
 def test_tcp_round_trip() -> None:
     async def main() -> None:
-        async with peer("tcpin:127.0.0.1:0", duration=2.0) as (proc, port):
+        async with peer("tcpin:127.0.0.1:0", duration=6.0) as (proc, port):
             async with MavlinkConnection.open(f"tcp://127.0.0.1:{port}") as conn:
                 await _round_trip(conn, proc)
 
@@ -150,7 +156,7 @@ def test_serial_over_pty_round_trip() -> None:
     device = os.ttyname(slave)
 
     async def main() -> None:
-        async with peer(f"fd:{master}", duration=2.0, pass_fds=(master,)) as (proc, _):
+        async with peer(f"fd:{master}", duration=6.0, pass_fds=(master,)) as (proc, _):
             async with MavlinkConnection.open(f"serial://{device}:115200") as conn:
                 await _round_trip(conn, proc)
 
@@ -166,7 +172,7 @@ def test_discovery_ignores_other_components_and_systems() -> None:
     async def main() -> None:
         async with MavlinkConnection.open("udpin://127.0.0.1:0") as conn:
             async with peer(f"udpout:127.0.0.1:{conn.local_address[1]}", "--distractors",
-                            duration=1.5) as (proc, _):
+                            duration=6.0) as (proc, _):
                 async with AutopilotSession(conn, timesync_hz=0) as session:
                     info = await session.wait_autopilot(timeout=10.0)
                     await asyncio.sleep(0.5)
@@ -175,6 +181,7 @@ def test_discovery_ignores_other_components_and_systems() -> None:
                     assert session.heartbeat.mode == "POSCTL" and not session.heartbeat.armed
                     assert session.ignored.get((1, 100), 0) >= 3
                     assert session.ignored.get((2, 1), 0) >= 6  # heartbeats and attitude
+                    await shutdown_peer(session)
                 await finish_peer(proc)
 
     run(main())
@@ -184,7 +191,7 @@ def test_command_retries_and_ack_matching() -> None:
     async def main() -> None:
         async with MavlinkConnection.open("udpin://127.0.0.1:0") as conn:
             async with peer(f"udpout:127.0.0.1:{conn.local_address[1]}", "--drop-first", "2",
-                            "--no-ack", str(mavlink.MAV_CMD_DO_REPOSITION), duration=3.5) as (proc, _):
+                            "--no-ack", str(mavlink.MAV_CMD_DO_REPOSITION), duration=8.0) as (proc, _):
                 async with AutopilotSession(conn, timesync_hz=0) as session:
                     await session.wait_autopilot(timeout=10.0)
                     # first two tries dropped; decoy DENIED from compid 100 and FAILED for cmd+1 ignored
@@ -201,6 +208,7 @@ def test_command_retries_and_ack_matching() -> None:
                     assert version.uid == 42
                     assert await session.command_long(mavlink.MAV_CMD_NAV_TAKEOFF, timeout=0.3) == \
                         mavlink.MAV_RESULT_UNSUPPORTED
+                    await shutdown_peer(session)
                 summary = await finish_peer(proc)
         mode_tries = [c for c in summary["commands"] if c["command"] == mavlink.MAV_CMD_DO_SET_MODE]
         assert [c["confirmation"] for c in mode_tries] == [0, 1, 2]
@@ -215,11 +223,12 @@ def test_timesync_latency_measured() -> None:
     async def main() -> None:
         async with MavlinkConnection.open("udpin://127.0.0.1:0") as conn:
             async with peer(f"udpout:127.0.0.1:{conn.local_address[1]}", "--timesync-delay", "0.04",
-                            duration=2.5) as (proc, _):
+                            duration=6.0) as (proc, _):
                 async with AutopilotSession(conn, timesync_hz=10.0) as session:
                     await session.wait_autopilot(timeout=10.0)
                     await asyncio.sleep(1.2)
                     lat = session.latency
+                    await shutdown_peer(session)
                 await finish_peer(proc)
         assert lat.count >= 5
         assert 40.0 <= lat.rtt_ms_p50 < 200.0  # the peer holds each reply 40 ms
@@ -376,7 +385,7 @@ def test_ardupilot_flavour_modes_and_message_interval() -> None:
     async def main() -> dict:
         async with MavlinkConnection.open("udpin://127.0.0.1:0") as conn:
             async with peer(f"udpout:127.0.0.1:{conn.local_address[1]}", "--flavour", "ardupilot",
-                            "--telemetry", "local", duration=2.0) as (proc, _):
+                            "--telemetry", "local", duration=6.0) as (proc, _):
                 async with AutopilotSession(conn, timesync_hz=0) as session:
                     info = await session.wait_autopilot(timeout=10.0)
                     assert info.flavour == "ardupilot"
@@ -389,6 +398,7 @@ def test_ardupilot_flavour_modes_and_message_interval() -> None:
                         first = await asyncio.wait_for(anext(sub), 1.0)
                         for _ in range(49):
                             last = await asyncio.wait_for(anext(sub), 1.0)
+                    await shutdown_peer(session)
                 return first, last, await finish_peer(proc)
 
     first, last, summary = run(main())

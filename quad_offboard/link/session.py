@@ -178,6 +178,8 @@ class AutopilotSession:
                      self.target.flavour)
             assert self._found is not None
             self._found.set()
+            if self.heartbeat_hz > 0:
+                self.send_heartbeat()  # at once: on udpin the earlier ones had nowhere to go
         if not self._is_target(msg):
             key = (msg.get_srcSystem(), msg.get_srcComponent())
             self.ignored[key] = self.ignored.get(key, 0) + 1
