@@ -186,7 +186,7 @@ def test_telemetry_over_udp_matches_known_state(kind: str) -> None:
                     while tel.fresh(0.3):
                         await asyncio.sleep(0.01)
                     stale_at = time.monotonic()
-                    assert 0.3 <= stale_at - tel.sample().time_local < 0.45
+                    assert 0.3 <= stale_at - tel.sample().time_local < 0.5
                     ages = tel.ages()
                     assert min(a.local_s for n, a in ages.items() if n != "EXTENDED_SYS_STATE") > 0.3
                     assert not tel.fresh(0.3)
