@@ -144,21 +144,24 @@ def test_bad_safety_config_is_rejected_with_the_key():
         SafetyConfig(altitude_min_m=5, altitude_max_m=4)
 
 
-def test_clock_deadlines_are_absolute_and_skip_missed_ticks():
+def test_clock_deadlines_are_absolute_late_ticks_run_and_stalls_skip():
     async def run():
         stats = TimingStats()
-        clock = FixedRateClock(0.01, stats)
+        clock = FixedRateClock(0.01, stats, max_lag_s=0.05)
         ks = [await clock.tick() for _ in range(5)]
-        await asyncio.sleep(0.035)  # a stall of 3.5 periods
+        await asyncio.sleep(0.025)  # late by 2.5 periods: the missed ticks still run, back to back
+        late = [await clock.tick() for _ in range(3)]
+        overruns_before = stats.overruns
+        await asyncio.sleep(0.2)  # a stall longer than max_lag_s: skip to the grid
         k = await clock.tick()
         end = asyncio.get_running_loop().time()
-        return clock, ks, k, end, stats
+        return clock, ks, late, overruns_before, k, end, stats
 
-    clock, ks, k, end, stats = asyncio.run(run())
+    clock, ks, late, overruns_before, k, end, stats = asyncio.run(run())
     assert ks == [0, 1, 2, 3, 4]
-    assert k >= 7 and stats.overruns == k - 5  # ticks 5.. k-1 were skipped, none repeated
+    assert late == [5, 6, 7] and overruns_before == 0
+    assert stats.overruns == k - 8 >= 15  # ticks 8 .. k-1 were skipped, none repeated
     assert end >= clock.deadline(k)
     assert end - clock.deadline(k) < 0.01  # back on the grid, not shifted by the stall
-    assert len(stats.jitter_s) == 6
     summary = stats.summary_ms()
     assert summary["loop_overruns"] == stats.overruns and summary["loop_jitter_p99_ms"] >= 0

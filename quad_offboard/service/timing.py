@@ -1,8 +1,9 @@
 """Drift-free fixed-rate scheduling on the asyncio loop clock, and the loop-timing statistics.
 
 Deadlines are absolute: tick k is due at ``t0 + k * period`` on ``loop.time()``, so a late wake-up
-never shifts later ticks (no accumulated drift). A tick that falls a whole period behind is skipped
-(counted as an overrun) and the loop rejoins the grid.
+never shifts later ticks (no accumulated drift). A late tick still runs (at once), so the controller's
+discrete-time filters see every period; only a loop stalled by more than ``max_lag_s`` (default 0.1 s)
+skips the ticks it missed, counts them as overruns and rejoins the grid.
 """
 
 from __future__ import annotations
@@ -47,10 +48,11 @@ class FixedRateClock:
     """Absolute-deadline ticker: ``await clock.tick()`` returns the tick index k."""
 
     def __init__(self, period_s: float, stats: TimingStats | None = None,
-                 loop: asyncio.AbstractEventLoop | None = None) -> None:
+                 loop: asyncio.AbstractEventLoop | None = None, max_lag_s: float = 0.1) -> None:
         if not period_s > 0:
             raise ValueError(f"period must be positive, got {period_s}")
         self.period_s = float(period_s)
+        self.max_lag_s = max(float(max_lag_s), self.period_s)
         self.stats = stats if stats is not None else TimingStats()
         self._loop = loop or asyncio.get_running_loop()
         self.t0 = self._loop.time()
@@ -61,11 +63,12 @@ class FixedRateClock:
         return self.t0 + k * self.period_s
 
     async def tick(self) -> int:
-        """Sleep until the next deadline and return its index (skipping ticks already missed)."""
+        """Sleep until the next deadline and return its index (late ticks run at once; a stall longer
+        than ``max_lag_s`` skips the missed ticks)."""
         self.k += 1
         now = self._loop.time()
-        behind = int((now - self.deadline(self.k)) // self.period_s)
-        if behind >= 1:
+        if now - self.deadline(self.k) > self.max_lag_s:
+            behind = int((now - self.deadline(self.k)) // self.period_s)
             self.stats.overruns += behind
             self.k += behind
         due = self.deadline(self.k)
