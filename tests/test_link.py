@@ -443,3 +443,17 @@ def test_wait_autopilot_timeout_says_what_was_heard() -> None:
             assert session.target is None
 
     run(main())
+
+
+def test_serial_open_errors_are_clear(tmp_path: Path) -> None:
+    async def main() -> None:
+        with pytest.raises(LinkError, match=r"cannot open /nonexistent/ttyX: No such file"):
+            async with MavlinkConnection.open("serial:///nonexistent/ttyX:57600"):
+                pass
+        plain = tmp_path / "not-a-tty"
+        plain.write_bytes(b"")
+        with pytest.raises(LinkError, match="is not a serial port"):
+            async with MavlinkConnection.open(f"serial://{plain}:57600"):
+                pass
+
+    run(main())
