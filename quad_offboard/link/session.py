@@ -70,9 +70,7 @@ class HeartbeatState:
 
     @classmethod
     def from_message(cls, msg: Message, time_local: float, count: int) -> HeartbeatState:
-        custom = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED)
-        mode = mavutil.mode_string_v10(msg) if custom or msg.autopilot == mavlink.MAV_AUTOPILOT_PX4 \
-            else f"Mode(0x{msg.base_mode:02x})"
+        mode = mavutil.mode_string_v10(msg)  # PX4 main/sub mode or ArduPilot mode number -> name
         status = mavlink.enums["MAV_STATE"].get(msg.system_status)
         status_name = status.name.removeprefix("MAV_STATE_") if status else str(msg.system_status)
         return cls(True, mode, msg.custom_mode, msg.base_mode,
