@@ -17,7 +17,7 @@ from quad_offboard.service.supervisor import SafetyConfig
 
 @dataclass(frozen=True)
 class TakeoffConfig:
-    """Climb to the scenario origin when the vehicle starts on the ground (PX4: position setpoints)."""
+    """Climb to the scenario's start point when the vehicle starts on the ground (PX4: position setpoints)."""
 
     #: The vehicle counts as "on the ground" below this altitude above home, m.
     ground_altitude_m: float = 0.3

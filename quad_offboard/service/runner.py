@@ -6,7 +6,7 @@ steps once per telemetry tick of the SITL (docs/lockstep.md: tick burst k in, se
 t_k out, the SITL advances by one period). Each tick it does what the current *phase* says:
 
 * ``stream``  - the safe hover setpoint (before OFFBOARD, and while handing back);
-* ``takeoff`` - a position setpoint to the scenario origin (vehicle started on the ground, PX4);
+* ``takeoff`` - a position setpoint to the scenario's start point (vehicle started on the ground, PX4);
 * ``control`` - the controller: x_scenario = x_local - origin, ``controller.step(t, x, ref)``,
   supervisor checks, setpoint out, one controller-log row;
 * ``paused``  - nothing (lockstep handshake: the SITL's time stands still while the commands go);
@@ -218,7 +218,8 @@ class FlightRunner:
         self.flavour: handshake.Flavour = "px4"
         self.period_s = 1.0 / self.cfg.rate_hz
         self.safe_sp = hover_setpoint(self.cfg.output, self.params, limits=self.cfg.limits)
-        self.takeoff_target = self.origin.copy()
+        #: where a take-off from the ground ends: the scenario's initial position (local NED)
+        self.takeoff_target = self.origin + np.asarray(req.scenario.initial_state.position_m, float)
         self.heading_rad = math.radians(req.scenario.heading_deg)
         self.stop_event = asyncio.Event()
         self.stop_reason: Trigger | None = None
@@ -540,8 +541,8 @@ class FlightRunner:
                 raise FlightAbort(EXIT_HANDSHAKE, "the vehicle is on the ground: take off to the scenario "
                                   "origin (e.g. GUIDED takeoff) before flying offboard on ArduPilot")
             self.phase = "takeoff"
-            self.note(logging.INFO, "on the ground (altitude %.2f m): will climb to the scenario origin "
-                      "first", -x[2])
+            self.note(logging.INFO, "on the ground (altitude %.2f m): will climb to the scenario's start "
+                      "point first", -x[2])
 
     async def engage(self) -> None:
         """Stream, switch to OFFBOARD/GUIDED_NOGPS and arm (confirmed in the heartbeat)."""
@@ -580,14 +581,14 @@ class FlightRunner:
             await asyncio.sleep(0.05)
             x = self.telemetry.x_p
             now = asyncio.get_running_loop().time()
-            near = x is not None and np.linalg.norm(x[0:3] - self.origin) < cfg.tolerance_m \
+            near = x is not None and np.linalg.norm(x[0:3] - self.takeoff_target) < cfg.tolerance_m \
                 and np.linalg.norm(x[6:9]) < cfg.settle_speed_m_s
             settled_since = (settled_since or now) if near else None
             if settled_since is not None and now - settled_since > 1.0:
-                self.note(logging.INFO, "at the scenario origin: take-off done")
+                self.note(logging.INFO, "at the scenario's start point: take-off done")
                 return
             if now > deadline:
-                raise FlightAbort(EXIT_FAILSAFE, f"take-off did not reach the scenario origin within "
+                raise FlightAbort(EXIT_FAILSAFE, "take-off did not reach the scenario's start point within "
                                   f"{cfg.timeout_s:g} s")
 
     async def fly(self) -> None:
