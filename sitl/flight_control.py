@@ -90,9 +90,17 @@ class FlightControlGains:
     rate_int_lim: float = 0.3
     #: cut-off of the low-pass filter on the derivative terms, Hz
     d_cutoff_hz: float = 30.0
+    #: estimate the hover thrust in flight (MPC_USE_HTE) instead of trusting MPC_THR_HOVER alone
+    use_hover_thrust_estimator: bool = True
+    hte_noise: float = 0.0036       # HTE_HT_NOISE, hover-thrust random walk, 1/sqrt(s)
+    hte_err_init: float = 0.1       # HTE_HT_ERR_INIT, initial standard deviation
+    hte_acc_noise: float = 1.0      # vertical-acceleration measurement noise, m/s^2
+    hte_acc_gate: float = 3.0       # HTE_ACC_GATE, innovation gate in standard deviations
 
     def __post_init__(self) -> None:
         for name, v in self.__dict__.items():
+            if isinstance(v, bool):
+                continue
             if not math.isfinite(v) or v < 0:
                 raise ConfigError(f"flight_control.{name}: must be a finite non-negative number, got {v!r}")
         if not 0 < self.tilt_max_deg < 90:
@@ -107,6 +115,38 @@ class FlightControlGains:
 def gains_from_dict(data: dict | None, where: str = "flight_control") -> FlightControlGains:
     """Build :class:`FlightControlGains` from a YAML mapping (unknown keys are errors with hints)."""
     return build_dataclass(FlightControlGains, data or {}, where=where)
+
+
+class HoverThrustEstimator:
+    """PX4's ``mc_hover_thrust_estimator``: a one-state Kalman filter of the hover thrust h from the
+    vertical acceleration and the collective thrust, with the model a_up = g (T_up / h - 1)
+    (T_up: normalised thrust along the vertical). The state is a random walk (``hte_noise``);
+    innovations beyond ``hte_acc_gate`` standard deviations are rejected."""
+
+    def __init__(self, hover_thrust: float, gains: FlightControlGains, g: float) -> None:
+        self.gains = gains
+        self.g = g
+        self.reset(hover_thrust)
+
+    def reset(self, hover_thrust: float) -> None:
+        self.hover_thrust = float(hover_thrust)
+        self.variance = self.gains.hte_err_init**2
+        self.rejected = 0
+
+    def update(self, dt: float, thrust_up: float, acc_up: float) -> float:
+        """Fuse one sample (normalised vertical thrust, vertical acceleration m/s^2, up positive)."""
+        g, h = self.g, self.hover_thrust
+        self.variance += self.gains.hte_noise**2 * dt
+        H = -g * thrust_up / (h * h)
+        innov = acc_up - g * (thrust_up / h - 1.0)
+        S = H * H * self.variance + self.gains.hte_acc_noise**2
+        if innov * innov > self.gains.hte_acc_gate**2 * S:
+            self.rejected += 1
+            return h
+        K = self.variance * H / S
+        self.hover_thrust = min(max(h + K * innov, 0.05), 0.95)
+        self.variance = max((1.0 - K * H) * self.variance, 1e-12)
+        return self.hover_thrust
 
 
 @dataclass(frozen=True)
@@ -128,6 +168,7 @@ class _FlightState:
     R: np.ndarray  # the same rotation as a matrix (eq. 1)
     body_rates: np.ndarray
     landed: bool
+    accel: np.ndarray | None = None  # specific force, body frame (None: not measured)
 
 
 def _as_state(meas: Measurement | np.ndarray) -> _FlightState:
@@ -135,7 +176,8 @@ def _as_state(meas: Measurement | np.ndarray) -> _FlightState:
         e = np.asarray(meas.euler, float)
         return _FlightState(np.asarray(meas.position, float), np.asarray(meas.velocity, float), e,
                             np.asarray(meas.q, float), rotation_matrix(e[0], e[1], e[2]),
-                            np.asarray(meas.body_rates, float), bool(meas.landed))
+                            np.asarray(meas.body_rates, float), bool(meas.landed),
+                            np.asarray(meas.accel, float))
     x = np.asarray(meas, dtype=float)
     if x.shape != (12,):
         raise ValueError(f"expected a Measurement or a 12-state x (eq. 6), got shape {x.shape}")
@@ -182,6 +224,7 @@ class FlightController:
         self._torque_max = np.array([params.roll_torque_max_nm, params.pitch_torque_max_nm,
                                      params.yaw_torque_max_nm])
         self._hover_thrust = params.hover_throttle
+        self.hte = HoverThrustEstimator(self._hover_thrust, self.gains, params.g)
         self.reset()
 
     # --- state ------------------------------------------------------------------------------------------
@@ -194,6 +237,7 @@ class FlightController:
         self._rate_d = np.zeros(3)
         self._prev_vel: np.ndarray | None = None
         self._omega_r = 0.0
+        self._last_fz = 0.0
         #: per torque axis, +1 / -1 when the mixer could not give the last torque asked in that direction
         self._mix_limited = np.zeros(3)
         self._vel_d = np.zeros(3)
@@ -207,14 +251,26 @@ class FlightController:
 
     @property
     def hover_thrust(self) -> float:
-        """Normalised thrust at hover (MPC_THR_HOVER); defaults to the estimated vehicle's."""
+        """Normalised thrust at hover in use: MPC_THR_HOVER (default: the estimated vehicle's), refined
+        in flight by the hover-thrust estimator when ``use_hover_thrust_estimator``."""
         return self._hover_thrust
 
     @hover_thrust.setter
     def hover_thrust(self, value: float) -> None:
+        """Set MPC_THR_HOVER (restarts the estimator from it)."""
         if not 0.05 <= value <= 0.95:
             raise ValueError(f"hover thrust must be in [0.05, 0.95], got {value}")
         self._hover_thrust = float(value)
+        self.hte.reset(self._hover_thrust)
+
+    def _estimate_hover_thrust(self, dt: float, s: _FlightState) -> None:
+        if not self.gains.use_hover_thrust_estimator or s.accel is None or s.landed or self._last_fz >= 0:
+            return
+        if s.R[2, 2] < 0.7:  # only near level flight (tilt < ~45 deg)
+            return
+        acc_up = -(s.R @ s.accel)[2] - self.params.g
+        thrust_up = -self._last_fz / self.params.thrust_max_n * s.R[2, 2]
+        self._hover_thrust = self.hte.update(dt, thrust_up, acc_up)
 
     # --- top level ---------------------------------------------------------------------------------------
 
@@ -225,12 +281,14 @@ class FlightController:
             raise ValueError(f"dt must be positive, got {dt}")
         s = _as_state(meas)
         self.landed = s.landed
+        self._estimate_hover_thrust(dt, s)
         if type(setpoint) is not self._kind:
             self._on_new_kind(type(setpoint), s)
         if isinstance(setpoint, IdleSetpoint):
             self._vel_int[:] = 0.0
             self._rate_int[:] = 0.0
             self._set_target(s.q, np.zeros(3), 0.0)
+            self._last_fz = 0.0
             return np.zeros(4)
         if isinstance(setpoint, ActuatorSetpoint):
             u = setpoint.wrench(self.params)
@@ -243,6 +301,7 @@ class FlightController:
                 self._vel_int[:] = 0.0
                 self._rate_int[:] = 0.0
                 self._set_target(s.q, np.zeros(3), 0.0)
+                self._last_fz = 0.0
                 return np.zeros(4)
             q_sp, thrust = self._position_control(dt, s, setpoint)
             yaw_rate = getattr(setpoint, "yaw_rate", None)
@@ -452,6 +511,7 @@ class FlightController:
         w2 = base + max(k, 0.0) * yw
         self._omega_r = net_rotor_speed(np.sqrt(np.maximum(w2, 0.0)))
         out = self._mixer @ w2
+        self._last_fz = float(out[0])
         short = np.abs(out[1:]) < np.abs(u[1:]) - 1e-9
         self._mix_limited = np.where(short, np.sign(u[1:]), 0.0)
         return out

@@ -69,7 +69,7 @@ def test_holds_position_with_the_true_plant_off_nominal():
     veh, fc = hovering(-10.0)
     traj = fly(veh, fc, PositionSetpoint(position=(0.0, 0.0, -10.0), yaw=0.0), 6.0)
     dev = np.linalg.norm(traj[:, 0:3] - [0.0, 0.0, -10.0], axis=1)
-    assert dev.max() < 0.3  # the 10 % heavier vehicle sags until the integrator catches up
+    assert dev.max() < 0.1  # the 10 % heavier vehicle sags until the hover-thrust estimate catches up
     assert dev[-int(RATE_HZ):].max() < 0.05
     assert np.abs(traj[-1, 6:9]).max() < 0.05
 
@@ -255,3 +255,18 @@ def test_quaternion_helpers_agree_with_scipy():
     R = Rotation.from_quat(attitude_from_thrust_vector(body_z, 0.7), scalar_first=True).as_matrix()
     assert np.allclose(R[:, 2], body_z)
     assert math.atan2(R[1, 0], R[0, 0]) == pytest.approx(0.7)
+
+
+def test_hover_thrust_estimator_learns_the_true_hover_thrust():
+    """MPC_THR_HOVER is the estimated vehicle's (0.405); the true vehicle at 110 % needs 10 % more."""
+    veh, fc = hovering(-10.0)
+    truth_hover = veh.params.hover_throttle
+    assert fc.hover_thrust == pytest.approx(truth_hover / 1.1)
+    fly(veh, fc, PositionSetpoint(position=(0.0, 0.0, -10.0)), 4.0)
+    assert fc.hover_thrust == pytest.approx(truth_hover, rel=0.01)
+    assert fc.hte.rejected == 0
+    # switched off, the parameter is used as it is
+    fc2 = FlightController(P, gains_from_dict({"use_hover_thrust_estimator": False}), rate_hz=RATE_HZ)
+    veh2, _ = hovering(-10.0)
+    fly(veh2, fc2, PositionSetpoint(position=(0.0, 0.0, -10.0)), 1.0)
+    assert fc2.hover_thrust == P.hover_throttle
