@@ -192,9 +192,12 @@ class TruthVehicle:
         #: the true plant (eq. 5 parameters)
         self.params = estimated.scaled(truth.mass_scale, truth.inertia_scale)
         self.events = tuple(events)
-        self._rng = np.random.default_rng(self.config.seed if seed is None else seed)
+        # independent streams for the wind and the sensor noise: how often telemetry is read must not
+        # change the wind the vehicle flies through
+        wind_seed, noise_seed = np.random.SeedSequence(self.config.seed if seed is None else seed).spawn(2)
+        self._rng = np.random.default_rng(noise_seed)
         self.substep_s = 1.0 / self.config.physics_rate_hz
-        self._wind = DrydenWind(self.config.wind, self.substep_s, self._rng)
+        self._wind = DrydenWind(self.config.wind, self.substep_s, np.random.default_rng(wind_seed))
         self._mass_cache: dict[float, VehicleParams] = {1.0: self.params}
         self._no_disturbance = Disturbance(np.zeros(3), np.zeros(3), 1.0, np.ones(4))
         self.t = 0.0

@@ -379,3 +379,24 @@ def test_bad_commands_are_refused_clearly():
         veh.step(0.0, np.zeros(4))
     with pytest.raises(ValueError, match="x0 must be 12 finite numbers"):
         veh.spawn(np.zeros(3))
+
+
+def test_seeded_wind_is_reproducible_and_independent_of_telemetry_reads():
+    cfg = physics_config_from_dict({"drag": {"linear_n_s_m": [0.3, 0.3, 0.3]}, "seed": 11,
+                                    "wind": {"gust_intensity_m_s": [1.0, 1.0, 0.5]},
+                                    "noise": {"position_m": 0.01}, "physics_rate_hz": 200})
+    finals = []
+    for reads in (0, 3):
+        veh = TruthVehicle(P, config=cfg)
+        veh.spawn(airborne(-50.0))
+        for _ in range(100):
+            veh.step(0.01, hover_u())
+            for _ in range(reads):
+                veh.measurement()
+        finals.append(veh.x.copy())
+    assert np.array_equal(finals[0], finals[1])
+    assert np.abs(finals[0][6:8]).max() > 1e-3  # the gusts did push it
+    other = TruthVehicle(P, config=cfg, seed=12)
+    other.spawn(airborne(-50.0))
+    other.step(1.0, hover_u())
+    assert not np.allclose(other.x, finals[0])
