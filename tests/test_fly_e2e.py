@@ -197,3 +197,61 @@ def test_geofence_breach_commands_hold(sitl_factory, tmp_path):
     assert doc["hand_back_confirmed"] is True
     assert "hold" in doc["failsafe"]
     assert "mode HOLD confirmed" in (tmp_path / "log" / "fly.log").read_text()
+
+
+@pytest.mark.slow
+def test_ardupilot_dialect_flies_guided_nogps_with_rates(sitl_factory, tmp_path):
+    sitl = sitl_factory("circle", extra=("--flavour", "ardupilot"))
+    proc, doc = run_fly(sitl, "circle", tmp_path, "--output", "rates", "--duration", "2")
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    log = (tmp_path / "log" / "fly.log").read_text()
+    assert "(ardupilot)" in log and "mode GUIDED_NOGPS confirmed in the heartbeat" in log
+    assert "mode LOITER confirmed" in log and doc["ticks"] == 501
+    # ArduPilot takes no torque-level setpoint: thrust-torque is refused with the way out
+    refused, _ = run_fly(sitl, "circle", tmp_path / "tt", "--duration", "1")
+    assert refused.returncode == 5 and "use --output rates" in refused.stderr
+
+
+@pytest.mark.slow
+def test_vehicle_on_the_ground_takes_off_to_the_start_point_first(sitl_factory, tmp_path):
+    sitl = sitl_factory(None)  # no scenario: the SITL's vehicle sits on the ground at home
+    proc, doc = run_fly(sitl, "circle", tmp_path, "--duration", "1")
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    log = (tmp_path / "log" / "fly.log").read_text()
+    assert "on the ground" in log and "take-off done" in log
+    rec = read_controller_log(tmp_path / "log" / "controller_log.csv")
+    assert abs(rec.x[0, 0] - 0.65) < 0.1 and abs(rec.x[0, 1] - 0.15) < 0.1 and abs(rec.x[0, 2]) < 0.1
+
+
+def _processes_with(text: str) -> list[int]:
+    pids = []
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                if text in (d / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace"):
+                    pids.append(int(d.name))
+            except OSError:
+                pass
+    return pids
+
+
+@pytest.mark.slow
+def test_demo_on_sigterm_lands_and_stops_its_sitl(tmp_path):
+    log = tmp_path / "demo"
+    demo = subprocess.Popen([sys.executable, "-m", "quad_offboard", "demo", "--headless", "--lockstep",
+                             "--controller", CONTROLLER, "--log", str(log)], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL)
+    try:
+        _wait_rows(log / "controller_log.csv", 200, 60, demo)
+        ready = next(line for line in (log / "fly.log").read_text().splitlines() if "link open" in line)
+        port = re.search(r"udpin://127\.0\.0\.1:(\d+)", ready).group(1)
+        assert _processes_with(f"--offboard-remote {port}"), "the SITL child should be running"
+        demo.send_signal(signal.SIGTERM)
+        out, err = demo.communicate(timeout=30)
+    finally:
+        if demo.poll() is None:
+            demo.kill()
+    assert demo.returncode == 143, err[-2000:]
+    text = (log / "fly.log").read_text()
+    assert "SIGTERM received" in text and "mode LAND confirmed in the heartbeat" in text
+    assert not _processes_with(f"--offboard-remote {port}"), "the SITL child must be stopped"

@@ -97,6 +97,8 @@ def start_sitl(scenario: str | None = None, lockstep: bool = False, extra: Seque
     """Start the SITL on free ports and wait for its ready line (raise :class:`SitlStartError`)."""
     app = app_port or free_udp_port()
     cmd = sitl_command(scenario, lockstep, app, extra=extra)
+    if log_path:
+        log_path.parent.mkdir(parents=True, exist_ok=True)
     stderr = open(log_path, "w") if log_path else subprocess.PIPE  # noqa: SIM115
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=stderr, stdin=subprocess.DEVNULL,
