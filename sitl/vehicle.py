@@ -391,8 +391,10 @@ class TruthVehicle:
         t, x, rotor_speeds, accel_ned, landed = snap
         R = rotation_matrix(x[3], x[4], x[5])
         accel = R.T @ (accel_ned - self.params.g * GRAVITY_NED)
+        # the state's angles are continuous (psi keeps counting turns); telemetry wraps to (-pi, pi]
+        euler = np.array([_wrap_pi(x[3]), x[4], _wrap_pi(x[5])])
         return Measurement(
-            time_s=t, position=x[0:3], velocity=x[6:9], euler=x[3:6],
+            time_s=t, position=x[0:3], velocity=x[6:9], euler=euler,
             q=euler_to_quaternion(x[3:6]), body_rates=euler_rates_to_body_rates(x[3], x[4], x[9:12]),
             accel=accel, rotor_speeds=rotor_speeds, landed=landed,
         )
@@ -429,6 +431,11 @@ class TruthVehicle:
             s = self._noisy(self._measurement_of(s))
             self._samples[i] = s
         return s
+
+
+def _wrap_pi(a: float) -> float:
+    """Angle *a* wrapped to (-pi, pi]."""
+    return float(-((math.pi - a) % (2.0 * math.pi)) + math.pi)
 
 
 def _sample_time(s: tuple | Measurement) -> float:

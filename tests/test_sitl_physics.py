@@ -400,3 +400,12 @@ def test_seeded_wind_is_reproducible_and_independent_of_telemetry_reads():
     other.spawn(airborne(-50.0))
     other.step(1.0, hover_u())
     assert not np.allclose(other.x, finals[0])
+
+
+def test_telemetry_wraps_angles_but_the_state_stays_continuous():
+    veh = TruthVehicle(P)
+    veh.spawn(airborne(-5.0, psi=2 * math.pi + 0.5, phi=-0.1), hold=True)
+    m = veh.measurement()
+    assert m.euler[2] == pytest.approx(0.5) and m.euler[0] == pytest.approx(-0.1)
+    assert veh.x[5] == pytest.approx(2 * math.pi + 0.5)
+    assert np.allclose(np.abs(m.q), np.abs(euler_to_quaternion(np.array([-0.1, 0.0, 0.5]))))
