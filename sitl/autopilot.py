@@ -586,7 +586,6 @@ class Autopilot:
         caps = (M.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
                 | M.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
                 | M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
-                | (M.MAV_PROTOCOL_CAPABILITY_SET_ACTUATOR_TARGET if self.flavour == "px4" else 0)
                 | (M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE if self.flavour == "px4"
                    else M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST))
         version = PX4_VERSION if self.flavour == "px4" else ARDUPILOT_VERSION

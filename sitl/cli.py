@@ -134,6 +134,13 @@ def main(argv: list[str] | None = None) -> int:
         log.info("signal %d: stopping", signum)
         sim.running = False
 
+    def _status(_signum, _frame) -> None:
+        log.info("status: %s", sim.summary())
+        for ls in sim.links:
+            log.info("link %s: %s peers %s", ls.link.name, ls.link.stats,
+                     {p.addr: p.messages for p in ls.link.peers.values()})
+
+    signal.signal(signal.SIGUSR1, _status)
     signal.signal(signal.SIGTERM, _stop)
     signal.signal(signal.SIGINT, _stop)
     print(f"quad-sitl ready: {sim.describe()}", flush=True)
