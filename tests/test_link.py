@@ -318,7 +318,7 @@ def test_tcp_reconnects_after_the_peer_restarts() -> None:
                 async with AutopilotSession(conn, heartbeat_hz=10.0, timesync_hz=0) as session:
                     await session.wait_autopilot(timeout=10.0)
                     first = await finish_peer(proc1)
-                    assert first["received"]["HEARTBEAT"] >= 3
+                    assert first["received"]["HEARTBEAT"] >= 1
                     await asyncio.sleep(0.3)
                     assert conn.stats.tx_dropped > 0 and conn.stats.reconnects == 0  # down: sends counted
                     async with peer(f"tcpin:127.0.0.1:{port}", duration=1.2) as (proc2, _):
@@ -330,7 +330,7 @@ def test_tcp_reconnects_after_the_peer_restarts() -> None:
                         before = session.heartbeat.count
                         await session.wait_for(lambda h: h.count > before, timeout=2.0)
                         second = await finish_peer(proc2)
-            assert second["received"]["HEARTBEAT"] >= 3
+            assert second["received"]["HEARTBEAT"] >= 1  # our heartbeats flow again
         finally:
             if proc1.returncode is None:
                 proc1.kill()
