@@ -286,6 +286,7 @@ class FlightRunner:
     async def _next_sample(self, clock: FixedRateClock | None):
         """Real time: the next deadline and the newest telemetry; lockstep: the next tick burst."""
         if clock is not None:
+            clock.record_jitter = self.phase == "control"  # the figure is the control loop's
             await clock.tick()
             return self.telemetry.sample()
         try:  # tick k: returned at once if it arrived while the loop was paused

@@ -57,6 +57,9 @@ class FixedRateClock:
         self._loop = loop or asyncio.get_running_loop()
         self.t0 = self._loop.time()
         self.k = -1
+        #: wake-up lateness of the last tick, s; appended to ``stats.jitter_s`` while ``record_jitter``
+        self.lateness_s = 0.0
+        self.record_jitter = True
 
     def deadline(self, k: int) -> float:
         """Loop time at which tick *k* is due."""
@@ -74,5 +77,7 @@ class FixedRateClock:
         due = self.deadline(self.k)
         if due > now:
             await asyncio.sleep(due - now)
-        self.stats.jitter_s.append(max(0.0, self._loop.time() - due))
+        self.lateness_s = max(0.0, self._loop.time() - due)
+        if self.record_jitter:
+            self.stats.jitter_s.append(self.lateness_s)
         return self.k
