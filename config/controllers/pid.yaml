@@ -16,7 +16,7 @@ thrust_max_fraction: 0.9
 attitude_p: [8.0, 8.0, 2.0]        # 1/s          (MC_ROLL_P / MC_PITCH_P / MC_YAW_P)
 body_rate_max: [3.5, 3.5, 2.0]     # rad/s
 rate_p: [30.0, 30.0, 6.0]          # 1/s, angular acceleration per rate error (J-scaled)
-rate_i: [30.0, 30.0, 6.0]          # 1/s^2
+rate_i: [30.0, 30.0, 1.0]          # 1/s^2 (zero at -ki/kp next to the slow pole: no overshoot)
 rate_d: [0.0, 0.0, 0.0]
 rate_integral_limit: 5.0           # rad/s^2
 torque_limit_fraction: [0.6, 0.6, 0.5]   # of the vehicle's roll/pitch/yaw torque maxima

@@ -56,7 +56,7 @@ class PIDConfig:
     attitude_p: Vec3 = (8.0, 8.0, 2.0)            # 1/s
     body_rate_max: Vec3 = (3.5, 3.5, 2.0)         # rad/s
     rate_p: Vec3 = (30.0, 30.0, 6.0)              # 1/s (angular acceleration per rate error)
-    rate_i: Vec3 = (30.0, 30.0, 6.0)              # 1/s^2
+    rate_i: Vec3 = (30.0, 30.0, 1.0)              # 1/s^2
     rate_d: Vec3 = (0.0, 0.0, 0.0)
     rate_integral_limit: float = 5.0              # rad/s^2
     #: torque limits as fractions of the vehicle's maxima [roll, pitch, yaw]: the yaw authority of a

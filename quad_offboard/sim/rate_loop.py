@@ -25,11 +25,11 @@ class RateLoopGains:
     ``kp`` 1/s, ``ki`` 1/s^2, ``kd`` dimensionless; ``integrator_limit`` rad/s^2 of the I term.
     The defaults give a roll/pitch bandwidth of about 40 rad/s (yaw 6 rad/s), far above the outer
     MRAC loop's reference-model poles at -2, as on a tuned PX4 vehicle; the integrator's zero sits
-    next to the slow closed-loop pole (ki/kp = 1/s), so it removes steady errors without overshoot.
+    next to the slow closed-loop pole (ki/kp <= 1/s), so it removes steady errors without overshoot.
     """
 
     kp: tuple[float, float, float] = (40.0, 40.0, 6.0)
-    ki: tuple[float, float, float] = (40.0, 40.0, 6.0)
+    ki: tuple[float, float, float] = (40.0, 40.0, 1.0)
     kd: tuple[float, float, float] = (0.0, 0.0, 0.0)
     integrator_limit: float = 5.0
     #: output limits as fractions of the vehicle's [roll, pitch, yaw] torque maxima: yaw authority is
