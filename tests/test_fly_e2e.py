@@ -14,6 +14,7 @@ import signal
 import subprocess
 import sys
 import time
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import pytest
@@ -23,17 +24,22 @@ from quad_offboard.service.sitl_process import SitlProcess, start_sitl
 
 FLY_TIMEOUT_S = 90.0
 CONTROLLER = os.environ.get("QUAD_E2E_CONTROLLER", "recommended")
+#: Where the service (supervisor, dialects, signals) is under test rather than the control law, the
+#: cheap nominal controller keeps the flights short.
+SUPERVISED = "fixed"
 
 
-def fly_command(sitl: SitlProcess, scenario: str, tmp: Path, *extra: str) -> list[str]:
+def fly_command(sitl: SitlProcess, scenario: str, tmp: Path, *extra: str,
+                controller: str = CONTROLLER) -> list[str]:
     return [sys.executable, "-m", "quad_offboard", "fly", "--connect", sitl.url, "--scenario", scenario,
-            "--lockstep", "--headless", "--end", "hold", "--controller", CONTROLLER,
+            "--lockstep", "--headless", "--end", "hold", "--controller", controller,
             "--log", str(tmp / "log"), "--json", str(tmp / "fly.json"), *extra]
 
 
-def run_fly(sitl: SitlProcess, scenario: str, tmp: Path,
-            *extra: str) -> tuple[subprocess.CompletedProcess, dict]:
-    proc = subprocess.run(fly_command(sitl, scenario, tmp, *extra), capture_output=True, text=True,
+def run_fly(sitl: SitlProcess, scenario: str, tmp: Path, *extra: str,
+            controller: str = CONTROLLER) -> tuple[subprocess.CompletedProcess, dict]:
+    proc = subprocess.run(fly_command(sitl, scenario, tmp, *extra, controller=controller),
+                          capture_output=True, text=True,
                           timeout=FLY_TIMEOUT_S, stdin=subprocess.DEVNULL)
     doc = json.loads((tmp / "fly.json").read_text()) if (tmp / "fly.json").exists() else {}
     return proc, doc
@@ -96,13 +102,16 @@ def sitl_factory(tmp_path):
 @pytest.mark.parametrize("scenario", ["elevation", "circle"])
 def test_lockstep_flight_matches_simulate(scenario, sitl_factory, tmp_path):
     sitl = sitl_factory(scenario)
-    proc, doc = run_fly(sitl, scenario, tmp_path)
+    with ProcessPoolExecutor(1) as pool:  # simulate in parallel with the flight (2 cores)
+        sim = pool.submit(simulate_metrics, scenario)
+        proc, doc = run_fly(sitl, scenario, tmp_path)
+        sim_metrics = sim.result(timeout=FLY_TIMEOUT_S)
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert doc["failsafe"] is None and doc["completed"] and doc["hand_back_confirmed"]
     for key in ("loop_jitter_p99_ms", "latency_p50_ms", "latency_p99_ms", "failsafe", "scenario", "diverged"):
         assert key in doc
     assert doc["latency_p99_ms"] < 50.0
-    assert_metrics_agree(doc, simulate_metrics(scenario))
+    assert_metrics_agree(doc, sim_metrics)
     # the logs: controller log readable with one row per tick, the .tlog opens with pymavlink's reader
     rec = read_controller_log(tmp_path / "log" / "controller_log.csv")
     assert len(rec) == doc["ticks"] and rec.summary.get("failsafe") is None
@@ -142,8 +151,9 @@ def _wait_rows(path: Path, rows: int, timeout: float, proc: subprocess.Popen) ->
 @pytest.mark.slow
 def test_sitl_killed_mid_flight_is_detected_within_half_a_second(sitl_factory, tmp_path):
     sitl = sitl_factory("circle")
-    fly = subprocess.Popen(fly_command(sitl, "circle", tmp_path), stdout=subprocess.PIPE,
-                           stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL)
+    fly = subprocess.Popen(fly_command(sitl, "circle", tmp_path, controller=SUPERVISED),
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                           stdin=subprocess.DEVNULL)
     try:
         _wait_rows(tmp_path / "log" / "controller_log.csv", 300, 60, fly)
         t_kill = time.time()
@@ -165,8 +175,9 @@ def test_sitl_killed_mid_flight_is_detected_within_half_a_second(sitl_factory, t
 @pytest.mark.slow
 def test_frozen_telemetry_makes_the_supervisor_land(sitl_factory, tmp_path):
     sitl = sitl_factory("circle")
-    fly = subprocess.Popen(fly_command(sitl, "circle", tmp_path), stdout=subprocess.PIPE,
-                           stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL)
+    fly = subprocess.Popen(fly_command(sitl, "circle", tmp_path, controller=SUPERVISED),
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                           stdin=subprocess.DEVNULL)
     try:
         _wait_rows(tmp_path / "log" / "controller_log.csv", 300, 60, fly)
         os.kill(sitl.proc.pid, signal.SIGSTOP)  # the autopilot freezes: no telemetry, no answers
@@ -189,7 +200,7 @@ def test_geofence_breach_commands_hold(sitl_factory, tmp_path):
     cfg = tmp_path / "tight.yaml"
     cfg.write_text("safety:\n  geofence_half_extent_m: [2.0, 0.3]\n")
     sitl = sitl_factory("circle")
-    proc, doc = run_fly(sitl, "circle", tmp_path, "--config", str(cfg))
+    proc, doc = run_fly(sitl, "circle", tmp_path, "--config", str(cfg), controller=SUPERVISED)
     assert proc.returncode == 3, proc.stderr[-2000:]
     assert doc["failsafe_kind"] == "geofence"
     east = float(re.search(r"east ([+-]\d+\.\d+) m", doc["failsafe"]).group(1))
@@ -202,20 +213,21 @@ def test_geofence_breach_commands_hold(sitl_factory, tmp_path):
 @pytest.mark.slow
 def test_ardupilot_dialect_flies_guided_nogps_with_rates(sitl_factory, tmp_path):
     sitl = sitl_factory("circle", extra=("--flavour", "ardupilot"))
-    proc, doc = run_fly(sitl, "circle", tmp_path, "--output", "rates", "--duration", "2")
+    proc, doc = run_fly(sitl, "circle", tmp_path, "--output", "rates", "--duration", "2",
+                        controller=SUPERVISED)
     assert proc.returncode == 0, proc.stderr[-2000:]
     log = (tmp_path / "log" / "fly.log").read_text()
     assert "(ardupilot)" in log and "mode GUIDED_NOGPS confirmed in the heartbeat" in log
     assert "mode LOITER confirmed" in log and doc["ticks"] == 501
     # ArduPilot takes no torque-level setpoint: thrust-torque is refused with the way out
-    refused, _ = run_fly(sitl, "circle", tmp_path / "tt", "--duration", "1")
+    refused, _ = run_fly(sitl, "circle", tmp_path / "tt", "--duration", "1", controller=SUPERVISED)
     assert refused.returncode == 5 and "use --output rates" in refused.stderr
 
 
 @pytest.mark.slow
 def test_vehicle_on_the_ground_takes_off_to_the_start_point_first(sitl_factory, tmp_path):
     sitl = sitl_factory(None)  # no scenario: the SITL's vehicle sits on the ground at home
-    proc, doc = run_fly(sitl, "circle", tmp_path, "--duration", "1")
+    proc, doc = run_fly(sitl, "circle", tmp_path, "--duration", "1", controller=SUPERVISED)
     assert proc.returncode == 0, proc.stderr[-2000:]
     log = (tmp_path / "log" / "fly.log").read_text()
     assert "on the ground" in log and "take-off done" in log
@@ -239,7 +251,7 @@ def _processes_with(text: str) -> list[int]:
 def test_demo_on_sigterm_lands_and_stops_its_sitl(tmp_path):
     log = tmp_path / "demo"
     demo = subprocess.Popen([sys.executable, "-m", "quad_offboard", "demo", "--headless", "--lockstep",
-                             "--controller", CONTROLLER, "--log", str(log)], stdout=subprocess.PIPE,
+                             "--controller", SUPERVISED, "--log", str(log)], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL)
     try:
         _wait_rows(log / "controller_log.csv", 200, 60, demo)
