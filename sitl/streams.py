@@ -71,7 +71,9 @@ def heartbeat(mav: mavlink.MAVLink, s: Snapshot) -> mavlink.MAVLink_message:
 
 def sys_status(mav: mavlink.MAVLink, s: Snapshot) -> mavlink.MAVLink_message:
     # battery not simulated: voltage UINT16_MAX, current -1, remaining -1 ("unknown")
-    return mav.sys_status_encode(SENSORS, SENSORS, SENSORS, 0, 65535, -1, -1, 0, 0, 0, 0, 0, 0)
+    # no geofence: not present, not enabled, but healthy (not breached), as autopilots report it
+    healthy = SENSORS | M.MAV_SYS_STATUS_GEOFENCE
+    return mav.sys_status_encode(SENSORS, SENSORS, healthy, 0, 65535, -1, -1, 0, 0, 0, 0, 0, 0)
 
 
 def extended_sys_state(mav: mavlink.MAVLink, s: Snapshot) -> mavlink.MAVLink_message:
