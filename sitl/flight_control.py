@@ -38,6 +38,7 @@ from quad_offboard.vehicle import (
     body_rates_to_euler_rates,
     dynamics,
     euler_rates_to_body_rates,
+    motor_map,
     motor_mixer_matrix,
     net_rotor_speed,
     rotation_matrix,
@@ -71,6 +72,11 @@ class FlightControlGains:
     vel_max_xy: float = 5.0         # MPC_XY_VEL_MAX (cruise)
     vel_max_up: float = 3.0         # MPC_Z_VEL_MAX_UP
     vel_max_down: float = 1.5       # MPC_Z_VEL_MAX_DN
+    #: the velocity setpoint is slew-limited to these accelerations and the slope is fed forward, so a
+    #: position step is flown as a ramp (PX4 smooths its auto-mode setpoints the same way)
+    acc_max_xy: float = 3.0         # MPC_ACC_HOR
+    acc_max_up: float = 4.0         # MPC_ACC_UP_MAX
+    acc_max_down: float = 3.0       # MPC_ACC_DOWN_MAX
     tilt_max_deg: float = 45.0      # MPC_TILTMAX_AIR
     thrust_min: float = 0.12        # MPC_THR_MIN
     thrust_max: float = 1.0         # MPC_THR_MAX
@@ -80,6 +86,9 @@ class FlightControlGains:
     yaw_weight: float = 0.4         # MC_YAW_WEIGHT
     rate_max_rp_deg_s: float = 220.0   # MC_ROLLRATE_MAX / MC_PITCHRATE_MAX
     rate_max_yaw_deg_s: float = 200.0  # MC_YAWRATE_MAX
+    yaw_rate_auto_max_deg_s: float = 45.0  # MPC_YAWRAUTO_MAX: heading changes of position setpoints
+    #: fraction of the yaw authority (yaw_torque_max / J_z) the attitude loop may plan to brake with
+    yaw_decel_fraction: float = 0.5
     rate_p_rp: float = 20.0
     rate_i_rp: float = 60.0
     rate_d_rp: float = 0.3
@@ -96,6 +105,7 @@ class FlightControlGains:
     hte_err_init: float = 0.1       # HTE_HT_ERR_INIT, initial standard deviation
     hte_acc_noise: float = 1.0      # vertical-acceleration measurement noise, m/s^2
     hte_acc_gate: float = 3.0       # HTE_ACC_GATE, innovation gate in standard deviations
+    hte_vz_max: float = 2.0         # HTE_VZ_THR, learn only below this vertical speed, m/s
 
     def __post_init__(self) -> None:
         for name, v in self.__dict__.items():
@@ -120,18 +130,23 @@ def gains_from_dict(data: dict | None, where: str = "flight_control") -> FlightC
 class HoverThrustEstimator:
     """PX4's ``mc_hover_thrust_estimator``: a one-state Kalman filter of the hover thrust h from the
     vertical acceleration and the collective thrust, with the model a_up = g (T_up / h - 1)
-    (T_up: normalised thrust along the vertical). The state is a random walk (``hte_noise``);
-    innovations beyond ``hte_acc_gate`` standard deviations are rejected."""
+    (T_up: normalised thrust along the vertical; the controller computes it from the measured rotor
+    speeds, as with ESC telemetry, so the motor lag does not bias the estimate). The state is a
+    random walk (``hte_noise``); innovations beyond ``hte_acc_gate`` standard deviations are rejected."""
 
     def __init__(self, hover_thrust: float, gains: FlightControlGains, g: float) -> None:
         self.gains = gains
         self.g = g
         self.reset(hover_thrust)
 
+    #: this many rejected samples in a row mean the estimate is wrong: learn again from it
+    RELEARN_AFTER = 50
+
     def reset(self, hover_thrust: float) -> None:
         self.hover_thrust = float(hover_thrust)
         self.variance = self.gains.hte_err_init**2
         self.rejected = 0
+        self._rejected_in_a_row = 0
 
     def update(self, dt: float, thrust_up: float, acc_up: float) -> float:
         """Fuse one sample (normalised vertical thrust, vertical acceleration m/s^2, up positive)."""
@@ -142,7 +157,12 @@ class HoverThrustEstimator:
         S = H * H * self.variance + self.gains.hte_acc_noise**2
         if innov * innov > self.gains.hte_acc_gate**2 * S:
             self.rejected += 1
+            self._rejected_in_a_row += 1
+            if self._rejected_in_a_row >= self.RELEARN_AFTER:  # (PX4 inflates the variance likewise)
+                self.variance = self.gains.hte_err_init**2
+                self._rejected_in_a_row = 0
             return h
+        self._rejected_in_a_row = 0
         K = self.variance * H / S
         self.hover_thrust = min(max(h + K * innov, 0.05), 0.95)
         self.variance = max((1.0 - K * H) * self.variance, 1e-12)
@@ -169,6 +189,7 @@ class _FlightState:
     body_rates: np.ndarray
     landed: bool
     accel: np.ndarray | None = None  # specific force, body frame (None: not measured)
+    rotor_speeds: np.ndarray | None = None  # rad/s (None: not measured)
 
 
 def _as_state(meas: Measurement | np.ndarray) -> _FlightState:
@@ -177,7 +198,7 @@ def _as_state(meas: Measurement | np.ndarray) -> _FlightState:
         return _FlightState(np.asarray(meas.position, float), np.asarray(meas.velocity, float), e,
                             np.asarray(meas.q, float), rotation_matrix(e[0], e[1], e[2]),
                             np.asarray(meas.body_rates, float), bool(meas.landed),
-                            np.asarray(meas.accel, float))
+                            np.asarray(meas.accel, float), np.asarray(meas.rotor_speeds, float))
     x = np.asarray(meas, dtype=float)
     if x.shape != (12,):
         raise ValueError(f"expected a Measurement or a 12-state x (eq. 6), got shape {x.shape}")
@@ -223,6 +244,8 @@ class FlightController:
         self._J = np.array([params.jx, params.jy, params.jz])
         self._torque_max = np.array([params.roll_torque_max_nm, params.pitch_torque_max_nm,
                                      params.yaw_torque_max_nm])
+        #: yaw deceleration the attitude loop plans with, rad/s^2
+        self._yaw_decel = self.gains.yaw_decel_fraction * params.yaw_torque_max_nm / params.jz
         self._hover_thrust = params.hover_throttle
         self.hte = HoverThrustEstimator(self._hover_thrust, self.gains, params.g)
         self.reset()
@@ -236,6 +259,8 @@ class FlightController:
         self._prev_rates: np.ndarray | None = None
         self._rate_d = np.zeros(3)
         self._prev_vel: np.ndarray | None = None
+        self._vel_sp_smooth: np.ndarray | None = None
+        self._yaw_rate_ff = 0.0
         self._omega_r = 0.0
         self._last_fz = 0.0
         #: per torque axis, +1 / -1 when the mixer could not give the last torque asked in that direction
@@ -268,8 +293,13 @@ class FlightController:
             return
         if s.R[2, 2] < 0.7:  # only near level flight (tilt < ~45 deg)
             return
+        if abs(s.velocity[2]) > self.gains.hte_vz_max:
+            return
         acc_up = -(s.R @ s.accel)[2] - self.params.g
-        thrust_up = -self._last_fz / self.params.thrust_max_n * s.R[2, 2]
+        # the thrust the rotors give, from their measured speeds (ESC telemetry) through eq. 4 of the
+        # estimated vehicle: the commanded thrust would be biased by the motor lag during transients
+        fz = motor_map(s.rotor_speeds, self.params)[0] if s.rotor_speeds is not None else self._last_fz
+        thrust_up = -fz / self.params.thrust_max_n * s.R[2, 2]
         self._hover_thrust = self.hte.update(dt, thrust_up, acc_up)
 
     # --- top level ---------------------------------------------------------------------------------------
@@ -304,10 +334,8 @@ class FlightController:
                 self._last_fz = 0.0
                 return np.zeros(4)
             q_sp, thrust = self._position_control(dt, s, setpoint)
-            yaw_rate = getattr(setpoint, "yaw_rate", None)
-            if yaw_rate is not None and getattr(setpoint, "yaw", None) is None:
-                # yaw-rate feed-forward about the NED z axis, in body axes (PX4 mc_att_control)
-                ff = s.R[2, :] * yaw_rate  # R^T (0, 0, 1)
+            # yaw-rate feed-forward about the NED z axis, in body axes (PX4 mc_att_control)
+            ff = s.R[2, :] * self._yaw_rate_ff  # R^T (0, 0, 1)
             rates_sp = self._attitude_control(s, q_sp, ff)
         elif isinstance(setpoint, AttitudeSetpoint):
             q_sp = np.asarray(setpoint.q, dtype=float)
@@ -329,6 +357,7 @@ class FlightController:
         if kind in (PositionSetpoint, LandSetpoint) and self._kind not in (PositionSetpoint, LandSetpoint):
             self._vel_int[:] = 0.0
             self._prev_vel = None
+            self._vel_sp_smooth = None
         self._yaw_sp = None
         self._land_xy = None
         self._kind = kind
@@ -344,6 +373,7 @@ class FlightController:
     def _position_control(self, dt: float, s: _FlightState, sp: PositionSetpoint | LandSetpoint
                           ) -> tuple[np.ndarray, float]:
         g = self.gains
+        self._yaw_rate_ff = 0.0
         yaw_now = float(s.euler[2])
         if isinstance(sp, LandSetpoint):
             if self._land_xy is None:
@@ -359,9 +389,15 @@ class FlightController:
                 err = np.asarray(sp.position, float) - s.position
                 vel_sp = vel_sp + np.array([g.pos_p_xy * err[0], g.pos_p_xy * err[1], g.pos_p_z * err[2]])
             if sp.yaw is not None:
-                self._yaw_sp = sp.yaw
+                # turn towards the heading at no more than MPC_YAWRAUTO_MAX (PX4 auto modes)
+                cur = yaw_now if self._yaw_sp is None else self._yaw_sp
+                err = math.remainder(sp.yaw - cur, 2.0 * math.pi)
+                lim = math.radians(g.yaw_rate_auto_max_deg_s) * dt
+                self._yaw_sp = cur + min(max(err, -lim), lim)
+                self._yaw_rate_ff = (self._yaw_sp - cur) / dt
             elif sp.yaw_rate is not None:
                 self._yaw_sp = (yaw_now if self._yaw_sp is None else self._yaw_sp) + sp.yaw_rate * dt
+                self._yaw_rate_ff = sp.yaw_rate
             elif self._yaw_sp is None:
                 self._yaw_sp = yaw_now
         # velocity limits
@@ -369,10 +405,18 @@ class FlightController:
         if n_xy > g.vel_max_xy:
             vel_sp[:2] *= g.vel_max_xy / n_xy
         vel_sp[2] = min(max(vel_sp[2], -g.vel_max_up), g.vel_max_down)
-        return self._velocity_control(dt, s, vel_sp, self._yaw_sp)
+        # slew limit with acceleration feed-forward
+        prev = s.velocity.copy() if (self._vel_sp_smooth is None or s.landed) else self._vel_sp_smooth
+        step = vel_sp - prev
+        n_xy = float(np.hypot(step[0], step[1]))
+        if n_xy > g.acc_max_xy * dt:
+            step[:2] *= g.acc_max_xy * dt / n_xy
+        step[2] = min(max(step[2], -g.acc_max_up * dt), g.acc_max_down * dt)
+        self._vel_sp_smooth = prev + step
+        return self._velocity_control(dt, s, self._vel_sp_smooth, self._yaw_sp, step / dt)
 
-    def _velocity_control(self, dt: float, s: _FlightState, vel_sp: np.ndarray, yaw_sp: float
-                          ) -> tuple[np.ndarray, float]:
+    def _velocity_control(self, dt: float, s: _FlightState, vel_sp: np.ndarray, yaw_sp: float,
+                          acc_ff: np.ndarray | None = None) -> tuple[np.ndarray, float]:
         g = self.gains
         grav = self.params.g
         hover = self._hover_thrust
@@ -386,6 +430,8 @@ class FlightController:
         self._prev_vel = s.velocity.copy()
         vel_err = vel_sp - s.velocity
         acc_sp = kp * vel_err + self._vel_int - kd * self._vel_d
+        if acc_ff is not None:
+            acc_sp = acc_sp + acc_ff
         # acceleration -> thrust vector (PX4 _accelerationControl)
         body_z = np.array([-acc_sp[0], -acc_sp[1], grav])
         body_z /= np.linalg.norm(body_z)
@@ -443,6 +489,11 @@ class FlightController:
         eq = 2.0 * qe[1:]
         kp = np.array([g.att_p_roll, g.att_p_pitch, g.att_p_yaw / max(g.yaw_weight, 1e-3)])
         rates = eq * kp
+        # a yaw rate the vehicle can still stop from before it reaches the setpoint: |r| <= sqrt(2 a e)
+        # with a = yaw_decel_fraction of the yaw authority (the paper's vehicle has little: c_m small)
+        e_yaw = 2.0 * math.asin(min(abs(qe[3]), 1.0))
+        r_stop = math.sqrt(2.0 * self._yaw_decel * e_yaw)
+        rates[2] = min(max(rates[2], -r_stop), r_stop)
         if ff is not None:
             rates = rates + ff
         rmax = np.radians([g.rate_max_rp_deg_s, g.rate_max_rp_deg_s, g.rate_max_yaw_deg_s])
@@ -473,7 +524,11 @@ class FlightController:
         x_est = np.zeros(12)
         x_est[3:6] = s.euler
         x_est[9:12] = eta_d
-        drift = dynamics(x_est, np.zeros(4), self.params, omega_r=self._omega_r)[9:12]
+        # net rotor speed of the gyroscopic moment: that of the last mixer output, i.e. what the rotors
+        # are heading for while the compensating torque itself goes through the same motor lag (the
+        # measured, lagging speeds make the strongly coupled roll/pitch loop of the paper's J_r ring)
+        omega_r = self._omega_r
+        drift = dynamics(x_est, np.zeros(4), self.params, omega_r=omega_r)[9:12]
         torque = self._J * (euler_acc - drift)
         if s.landed and thrust < self._hover_thrust:
             self._rate_int[:] = 0.0  # PX4 resets the rate integrators while landed

@@ -159,7 +159,8 @@ class Measurement:
 
     position/velocity: local NED (m, m/s); euler: (roll, pitch, yaw) rad; q: (w, x, y, z) body->NED;
     body_rates: (p, q, r) rad/s; accel: specific force in the body frame (FRD), m/s^2, as HIGHRES_IMU
-    reports it (about (0, 0, -g) at rest); rotor_speeds rad/s; landed: on the ground.
+    reports it (about (0, 0, -g) at rest); rotor_speeds rad/s; landed: on the ground, or held at
+    the spawn point (supported, as on the ground; :attr:`TruthVehicle.landed` stays False then).
     """
 
     time_s: float
@@ -385,7 +386,10 @@ class TruthVehicle:
     # --- sensing --------------------------------------------------------------------------------------
 
     def _snapshot(self) -> tuple:
-        return (self.t, self.x.copy(), self.rotor_speeds.copy(), self._accel_ned.copy(), self.landed)
+        # a vehicle held at its spawn point is supported as on the ground: the autopilot's landed
+        # logic (integrators frozen, no hover-thrust learning) applies until it is released
+        return (self.t, self.x.copy(), self.rotor_speeds.copy(), self._accel_ned.copy(),
+                self.landed or self.held)
 
     def _measurement_of(self, snap: tuple) -> Measurement:
         t, x, rotor_speeds, accel_ned, landed = snap

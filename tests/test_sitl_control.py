@@ -84,6 +84,7 @@ def test_takes_off_to_2_m_and_moves_to_a_new_position():
     traj = fly(veh, fc, PositionSetpoint(position=(2.0, -1.0, -2.0), yaw=math.radians(90)), 6.0)
     assert np.allclose(traj[-1, 0:3], [2.0, -1.0, -2.0], atol=0.1)
     assert traj[-1, 5] == pytest.approx(math.radians(90), abs=math.radians(2))
+    assert np.degrees(traj[:, 5]).max() < 90 + 10  # the weak yaw axis is braked in time
     tilt = np.degrees(np.arccos(np.cos(traj[:, 3]) * np.cos(traj[:, 4])))
     assert tilt.max() <= fc.gains.tilt_max_deg + 2.0
 
@@ -118,7 +119,7 @@ def test_follows_an_attitude_setpoint():
     veh, fc = hovering(-20.0)
     target = Rotation.from_euler("ZYX", [math.radians(30), math.radians(-5), math.radians(10)])
     sp = AttitudeSetpoint(q=tuple(target.as_quat(scalar_first=True)), thrust=fc.hover_thrust)
-    traj = fly(veh, fc, sp, 1.5)
+    traj = fly(veh, fc, sp, 2.5)  # the paper's vehicle has little yaw authority (small c_m)
     reached = Rotation.from_euler("ZYX", traj[-1, [5, 4, 3]])
     assert np.degrees((reached.inv() * target).magnitude()) < 1.0
     assert np.allclose(fc.last_attitude_target.q, sp.q)
