@@ -19,7 +19,7 @@ from rich.table import Table
 
 from quad_offboard.config import ConfigError
 from quad_offboard.logs.controller_log import ControllerLogWriter, FlightRecord
-from quad_offboard.metrics import PATH_KEYS, STEP_KEYS, compute_metrics
+from quad_offboard.metrics import PATH_KEYS, STEP_KEYS, compute_metrics, metric_spec
 from quad_offboard.scenario import Scenario, load_scenario
 from quad_offboard.sim.closed_loop import SimConfig, simulate
 from quad_offboard.vehicle.dynamics import INPUT_NAMES, RATE_INPUT_NAMES
@@ -75,8 +75,6 @@ def fly(scenario: Scenario, preset: str, estimated: VehicleParams, plant: str, r
     if not log_path:
         return simulate(scenario, ctl, estimated=estimated, config=cfg, controller_name=label)
     names = RATE_INPUT_NAMES if plant == "rates" else INPUT_NAMES
-    from quad_offboard.metrics import metric_spec
-
     meta = {"source": "simulate", "scenario": scenario.name, "controller": label, "plant_kind": plant,
             "rate_hz": rate_hz, "physics_hz": cfg.physics_hz, "metric_spec": metric_spec(scenario).as_dict()}
     with ControllerLogWriter(log_path, meta, names) as log:

@@ -102,7 +102,7 @@ class ControllerLogWriter:
             self.path: Path | None = Path(path)
             if self.path.parent and not self.path.parent.exists():
                 self.path.parent.mkdir(parents=True, exist_ok=True)
-            self._fh: TextIO = open(self.path, "w", encoding="utf-8", newline="")  # noqa: SIM115
+            self._fh: TextIO = open(self.path, "w", encoding="utf-8", newline="")
         else:
             self.path, self._fh = None, path
         self.meta = dict(meta)
@@ -231,7 +231,7 @@ def read_controller_log(path: str | Path) -> FlightRecord:
     input_names = meta.get("input_names") or [h[2:] for h in header if h.startswith("u_")]
     meta.setdefault("input_names", input_names)
     return FlightRecord(
-        meta=meta, t=data[:, col["t"]] if "t" in col else block(["t"])[:, 0],
+        meta=meta, t=block(["t"])[:, 0],
         x=block([f"xp_{s}" for s in STATE_NAMES]),
         y=block([f"y_{s}" for s in OUTPUT_NAMES]), y_m=block([f"ym_{s}" for s in OUTPUT_NAMES]),
         y_d=block([f"yd_{s}" for s in OUTPUT_NAMES]), e=block([f"e_{s}" for s in OUTPUT_NAMES]),
