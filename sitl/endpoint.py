@@ -148,7 +148,7 @@ class Link:
                 self.stats.bad_frames += 1  # truncated frame at the end of the datagram
             _reset_parser(peer.parser)
             for m in msgs:
-                if isinstance(m, mavlink.MAVLink_bad_data) or m.get_type() in ("BAD_DATA", "UNKNOWN"):
+                if isinstance(m, (mavlink.MAVLink_bad_data, mavlink.MAVLink_unknown)):
                     self.stats.bad_frames += 1
                     continue
                 header = m.get_header()
