@@ -391,9 +391,9 @@ class FlightController:
             if sp.yaw is not None:
                 # turn towards the heading at no more than MPC_YAWRAUTO_MAX (PX4 auto modes)
                 cur = yaw_now if self._yaw_sp is None else self._yaw_sp
-                err = math.remainder(sp.yaw - cur, 2.0 * math.pi)
+                yaw_err = math.remainder(sp.yaw - cur, 2.0 * math.pi)
                 lim = math.radians(g.yaw_rate_auto_max_deg_s) * dt
-                self._yaw_sp = cur + min(max(err, -lim), lim)
+                self._yaw_sp = cur + min(max(yaw_err, -lim), lim)
                 self._yaw_rate_ff = (self._yaw_sp - cur) / dt
             elif sp.yaw_rate is not None:
                 self._yaw_sp = (yaw_now if self._yaw_sp is None else self._yaw_sp) + sp.yaw_rate * dt
