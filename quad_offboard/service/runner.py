@@ -236,6 +236,7 @@ class FlightRunner:
         self.messages: list[str] = []
         self._loop_error: BaseException | None = None
         self._closing = False
+        self.engaged = False  # armed and in OFFBOARD/GUIDED_NOGPS at some point
 
     @property
     def phase(self) -> Phase:
@@ -272,7 +273,7 @@ class FlightRunner:
         if self.phase in ("control", "takeoff"):
             self.phase = "stream"
         self.note(logging.ERROR if code not in (EXIT_OK,) else logging.WARNING,
-                  "stop (%s): %s", trig.kind, trig.describe())
+                  "stop: %s", trig.describe())
         self.stop_event.set()
 
     def on_key(self, key: str) -> None:
@@ -432,9 +433,8 @@ class FlightRunner:
             if self.phase not in ("control", "takeoff") or self.stop_reason is not None:
                 continue
             trig = check_telemetry(self.source_ages(), self.cfg.safety)
-            if trig is not None:
-                self.request_stop(trig, EXIT_LINK_LOST if self.session.heartbeat_age() > 1.0
-                                  or not self.link_alive() else EXIT_FAILSAFE)
+            if trig is not None:  # link lost (exit 4) or not is decided by whether the hand-back gets through
+                self.request_stop(trig, EXIT_FAILSAFE)
 
     def link_alive(self) -> bool:
         """Any message from the autopilot in the last telemetry timeout."""
@@ -567,6 +567,7 @@ class FlightRunner:
                               f"({exc or 'no COMMAND_ACK'})") from exc
         if self.stop_event.is_set():
             return
+        self.engaged = True
         self.note(logging.INFO, "armed and in %s (heartbeat)", handshake.offboard_mode(self.flavour).name)
         if takeoff:
             self.phase = "takeoff"
@@ -660,8 +661,9 @@ class FlightRunner:
         confirmed: bool | None = None
         code, message = EXIT_OK, "flight completed"
         try:
-            await self.prepare()
-            await self.engage()
+            await self._until_stop(self.prepare())  # Ctrl-C while connecting is honoured at once
+            if not self.stop_event.is_set():
+                await self.engage()
             if not self.stop_event.is_set():
                 await self.fly()
             if self.stop_reason is None:
@@ -680,6 +682,10 @@ class FlightRunner:
                     code = EXIT_LINK_LOST
                     message = (f"link to the autopilot lost: {trig.cause}; {trig.action} could not be "
                                "confirmed")
+                elif trig.kind == "signal":
+                    message = f"interrupted ({trig.cause}): " + (
+                        f"{trig.action} confirmed" if self.engaged and confirmed else
+                        f"{trig.action} NOT confirmed" if self.engaged else "the vehicle was not engaged")
                 elif trig.kind == "pilot":
                     message = f"stopped by the pilot ({trig.cause}): {trig.action}" + \
                         (" confirmed" if confirmed else " NOT confirmed")
