@@ -271,3 +271,20 @@ def test_hover_thrust_estimator_learns_the_true_hover_thrust():
     veh2, _ = hovering(-10.0)
     fly(veh2, fc2, PositionSetpoint(position=(0.0, 0.0, -10.0)), 1.0)
     assert fc2.hover_thrust == P.hover_throttle
+
+
+def test_holds_position_with_sensor_noise_and_telemetry_latency():
+    from sitl.vehicle import physics_config_from_dict
+    cfg = physics_config_from_dict({"noise": {"position_m": 0.02, "velocity_m_s": 0.05, "attitude_rad": 0.003,
+                                              "gyro_rad_s": 0.01, "accel_m_s2": 0.1},
+                                    "latency_s": 0.02, "seed": 5})
+    x0 = np.zeros(12)
+    x0[2] = -5.0
+    veh, fc = make(x0, hold=True, config=cfg)
+    sp = PositionSetpoint(position=(0.0, 0.0, -5.0))
+    fly(veh, fc, sp, 0.3)
+    veh.release_hold()
+    traj = fly(veh, fc, sp, 4.0)
+    assert np.abs(traj[:, 0:3] - [0.0, 0.0, -5.0]).max() < 0.25
+    assert np.degrees(np.abs(traj[:, 3:5])).max() < 5.0
+    assert fc.hover_thrust == pytest.approx(veh.params.hover_throttle, rel=0.03)
