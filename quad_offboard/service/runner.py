@@ -398,21 +398,24 @@ class FlightRunner:
                     if phase in ("paused", "idle"):
                         continue  # the phase changed while waiting: answer this tick later
                     self._answered_ms = int(sample.time_boot_ms)
-                if phase == "control":
-                    if self.k0 is None and self.t0_usec is None:
-                        self._start_control(sample, clock.k if clock else None)
-                    self._control_tick(sample, clock.k if clock else None, woke)
-                elif phase == "takeoff":
-                    self._send_position_target(sample)
-                elif phase == "stream":
+                try:
+                    if phase == "control":
+                        if self.k0 is None and self.t0_usec is None:
+                            self._start_control(sample, clock.k if clock else None)
+                        self._control_tick(sample, clock.k if clock else None, woke)
+                    elif phase == "takeoff":
+                        self._send_position_target(sample)
+                    elif phase == "stream":
+                        self._send(self.safe_sp, sample)
+                except Exception as exc:  # a bug in a controller must not leave the vehicle unattended
+                    self._loop_error = exc
+                    log.exception("control loop failed")
+                    self.request_stop(Trigger("error", f"control loop failed: {exc!r}", "land"), EXIT_ERROR)
+                    self.phase = "stream"  # keep streaming the safe setpoint until handed back
                     self._send(self.safe_sp, sample)
                 self.tick_event.set()
         except asyncio.CancelledError:
             raise
-        except BaseException as exc:  # a bug in a controller must not leave the vehicle unattended
-            self._loop_error = exc
-            log.exception("control loop failed")
-            self.request_stop(Trigger("error", f"control loop failed: {exc!r}", "land"), EXIT_ERROR)
 
     def _start_control(self, sample, k: int | None) -> None:
         """Scenario t = 0: reset the controller with the state of this tick."""
