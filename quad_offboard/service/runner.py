@@ -62,6 +62,7 @@ log = logging.getLogger("quad_offboard.service")
 
 EXIT_OK = 0
 EXIT_ERROR = 1
+EXIT_CONFIG = 2
 EXIT_FAILSAFE = 3
 EXIT_LINK_LOST = 4
 EXIT_HANDSHAKE = 5
@@ -237,6 +238,8 @@ class FlightRunner:
         self._loop_error: BaseException | None = None
         self._closing = False
         self.engaged = False  # armed and in OFFBOARD/GUIDED_NOGPS at some point
+        self._last_tick_us: int | None = None
+        self.tick_period_us: int | None = None  # lockstep: the SITL's period T, seen in the tick stamps
 
     @property
     def phase(self) -> Phase:
@@ -397,6 +400,10 @@ class FlightRunner:
                 if self.req.lockstep:
                     if phase in ("paused", "idle"):
                         continue  # the phase changed while waiting: answer this tick later
+                    us = self._tick_usec(sample)
+                    if self._last_tick_us is not None and us > self._last_tick_us:
+                        self.tick_period_us = us - self._last_tick_us
+                    self._last_tick_us = us
                     self._answered_ms = int(sample.time_boot_ms)
                 try:
                     if phase == "control":
@@ -559,6 +566,12 @@ class FlightRunner:
         if self.stop_event.is_set():
             return
         if self.req.lockstep:
+            want = round(self.period_s * 1e6)
+            if self.tick_period_us is not None and abs(self.tick_period_us - want) > 1:
+                seen = self.tick_period_us / 1e6
+                raise FlightAbort(EXIT_CONFIG, f"the SITL's lockstep period is {seen:g} s but --rate is "
+                                  f"{self.cfg.rate_hz:g} Hz (period {self.period_s:g} s): start quad-sitl "
+                                  f"with --lockstep-period {self.period_s:g} or fly with --rate {1 / seen:g}")
             self.phase = "paused"  # vehicle time stands still while the commands go
         try:
             await self._until_stop(handshake.engage(self.session, self.flavour, self.cfg.confirm_timeout_s))
