@@ -6,6 +6,7 @@ from __future__ import annotations
 import os
 import re
 import socket
+import struct
 import subprocess
 import sys
 import tempfile
@@ -158,6 +159,11 @@ class Client:
     def param_get(self, name: str, timeout: float = 2.0) -> mavlink.MAVLink_message:
         self.mav.param_request_read_send(1, 1, name.encode(), -1)
         return self.recv("PARAM_VALUE", timeout, lambda m: m.param_id == name)
+
+
+def param_int(msg: mavlink.MAVLink_message) -> int:
+    """An INT32 PARAM_VALUE as PX4 encodes it (the int's bytes in the float)."""
+    return struct.unpack("<i", struct.pack("<f", msg.param_value))[0]
 
 
 def custom_main(hb: mavlink.MAVLink_message) -> int:
