@@ -39,7 +39,6 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
-import scipy.linalg
 
 from quad_offboard.config import ConfigError
 from quad_offboard.control.base import ControlOutput, ReferenceSample
@@ -91,6 +90,16 @@ class MRACConfig:
     ``gamma`` selects the free gains gamma_i of eq. 18: ``hfg`` = |Delta_i/Delta_{i-1}| (= |k_pi| for a
     diagonal K_p, the paper's §4.2 choice D(0) = K_p_hat), ``inverse-hfg`` = the reciprocal (equal
     effective adaptation rate on every channel), or a list of four numbers. ``theta_gain``,
+    ``filter_unit_dc`` uses F(s) = f(0)/f(s) (unit DC gain) instead of the monic 1/f(s): a constant
+    scale commutes with everything, but it keeps zeta, rho, e_bar of order of the signals whatever the
+    filter pole, so the 1 of m^2 (eq. 41) does not swamp a fast filter.
+    ``bias`` appends a constant entry to omega (``bias_value``, default f(0), so that its filtered
+    regressor F[bias] settles at 1 and adapts as fast as the others).
+    ``bias_inputs`` lists the inputs (0-based) whose bias entry adapts (default: all).
+    ``regressor_scaling: nominal`` uses Gamma_theta = theta_gain diag(c_i^2) in eq. 42 instead of a
+    scalar, with c_i = max_l |(Theta_0 K_p_hat^T)_il| (what omega_i contributes to y_l^(l_l) under the
+    nominal design; for the bias entry max |K_p_hat u_hat|, the trim's share): every regressor then carries a comparable share of the error, so the weakly
+    excited (velocity, attitude-rate) directions no longer adapt orders of magnitude slower.
     ``psi_gain`` and ``lambda_gain`` scale eq. 42 (D is multiplied by it), Gamma and Gamma_lambda_i
     (both a multiple of I). ``psi_init``: ``identity-S`` = S(0) = I, L(0) = I (the paper), or ``hfg`` =
     Psi(0) = L_hat^{-1} K_p_hat and lambda(0) from L_hat (the LDS of the estimated K_p for this gamma).
@@ -101,13 +110,17 @@ class MRACConfig:
     adapt: bool = True
     poles: float | list[float] = -2.0
     filter_pole: float = -2.0
+    filter_unit_dc: bool = False
     gamma: GammaRule | list[float] = "hfg"
     theta_gain: float = 1.0
     psi_gain: float = 1.0
     lambda_gain: float = 1.0
     psi_init: Literal["identity-S", "hfg"] = "identity-S"
     bias: bool = False
+    bias_value: float | None = None
     mask: Literal["full", "nominal-support"] = "full"
+    bias_inputs: list[int] | None = None
+    regressor_scaling: Literal["none", "nominal"] = "none"
     reference_model_init: Literal["rest", "plant"] = "rest"
     integrator: Literal["exact", "euler"] = "exact"
     robust: RobustConfig = field(default_factory=RobustConfig)
@@ -285,6 +298,7 @@ class MRACController:
             self.psi0 = self.factors.psi_star.copy()
             self.lambda0 = self.factors.lambda_star
         self.mask = self._build_mask()
+        self.gamma_theta = self._regressor_gains()
         self._theta_scale = self._projection_scale()
         self.psi_index = plant.state_names.index("psi") if "psi" in plant.state_names else None
         self.psi_output = plant.output_names.index("psi") if "psi" in plant.output_names else None
@@ -292,9 +306,12 @@ class MRACController:
         f = monic_power(config.filter_pole, max(self.degrees))
         h = self.period_s
         self.f = f
-        self.zeta_filter = VectorFilter(f, (np.array([1.0]),), self.n_omega, h, hold="foh")
-        self.phi_filter = VectorFilter(f, (np.array([1.0]),), self.m, h, hold="zoh")
-        self.ebar_filters = [VectorFilter(f, (np.asarray(di),), 1, h, hold="foh") for di in d.xi_m]
+        gain = float(f[-1]) if config.filter_unit_dc else 1.0
+        self.bias_value = float(f[-1]) / gain if config.bias_value is None else float(config.bias_value)
+        num = (np.array([gain]),)
+        self.zeta_filter = VectorFilter(f, num, self.n_omega, h, hold="foh")
+        self.phi_filter = VectorFilter(f, num, self.m, h, hold="zoh")
+        self.ebar_filters = [VectorFilter(f, (gain * np.asarray(di),), 1, h, hold="foh") for di in d.xi_m]
         one = (np.array([1.0]),)
         self.ref_models = [VectorFilter(np.asarray(di), one, 1, h, hold="foh") for di in d.xi_m]
         self.reset(0.0, plant.x_hat.copy())
@@ -310,7 +327,24 @@ class MRACController:
         mask = np.abs(self.theta0) > tol
         if self.config.bias:
             mask[-1, :] = True
+        if self.config.bias and self.config.bias_inputs is not None:
+            bad = [i for i in self.config.bias_inputs if not 0 <= i < self.m]
+            if bad:
+                raise ConfigError(f"bias_inputs: {bad} are not input indices 0..{self.m - 1}")
+            mask[-1, :] = False
+            mask[-1, self.config.bias_inputs] = True
         return mask
+
+    def _regressor_gains(self) -> np.ndarray:
+        """Diagonal of Gamma_theta / theta_gain: ones, or c_i^2 for ``regressor_scaling: nominal``."""
+        if self.config.regressor_scaling == "none":
+            return np.ones(self.n_omega)
+        c = np.max(np.abs(self.theta0 @ self.design.Kp.T), axis=1)
+        if self.config.bias:
+            # the bias stands in for a trim error: scale it by what the trim contributes, |K_p u_hat|
+            c[-1] = float(np.max(np.abs(self.design.Kp @ self.plant.u_hat)))
+        c[c <= 1e-12 * max(1.0, float(np.max(c)))] = 1.0
+        return c**2
 
     def _projection_scale(self) -> np.ndarray:
         """|Theta_0| per entry, or the column's largest |Theta_0| where Theta_0 is zero."""
@@ -363,7 +397,7 @@ class MRACController:
             psi_ref = float(ref.derivs[self.psi_output, 0])
         x_dev = self._deviation(x, psi_ref)
         r = self.reference(ref)
-        omega = np.concatenate([x_dev, r, [1.0]]) if cfg.bias else np.concatenate([x_dev, r])
+        omega = np.concatenate([x_dev, r, [self.bias_value]]) if cfg.bias else np.concatenate([x_dev, r])
         y_dev = self.plant.C @ x_dev
         y_m = np.array([rm.step(r[i : i + 1])[0, 0] for i, rm in enumerate(self.ref_models)])
         e = y_dev - y_m
@@ -396,21 +430,22 @@ class MRACController:
         etas = [e_bar[:i] for i in range(m)]
         lam_eta = np.array([self.lambdas[i] @ etas[i] for i in range(m)])
         eps = lam_eta + e_bar + self.psi @ rho
-        m2 = 1.0 + zeta @ zeta + rho @ rho + sum(float(v @ v) for v in etas)
+        zg = self.gamma_theta * zeta
+        m2 = 1.0 + zeta @ zg + rho @ rho + sum(float(v @ v) for v in etas)
         eps_over_m = float(np.linalg.norm(eps) / np.sqrt(m2))
         adapting = eps_over_m > cfg.robust.dead_zone
         if adapting:
             gt, gp, gl = cfg.theta_gain, cfg.psi_gain, cfg.lambda_gain
             Dt = self.factors.D_theta
             if cfg.integrator == "exact":
-                G = np.array([zeta @ (self.mask[:, j] * zeta) for j in range(m)])
+                G = (self.mask * zg[:, None]).T @ zeta
                 K = gt * self.psi @ np.diag(G) @ Dt + gp * float(rho @ rho) * np.eye(m)
                 K += gl * np.diag([float(v @ v) for v in etas])
                 eps_int = integral_of_decay(K / m2, h) @ eps
             else:
                 eps_int = h * eps
             if np.all(np.isfinite(eps_int)):
-                self.theta -= gt * self.mask * np.outer(zeta, Dt @ eps_int) / m2
+                self.theta -= gt * self.mask * np.outer(zg, Dt @ eps_int) / m2
                 self.psi -= gp * np.outer(eps_int, rho) / m2
                 for i in range(1, m):
                     self.lambdas[i] = self.lambdas[i] - gl * eps_int[i] * etas[i] / m2
@@ -461,13 +496,31 @@ class MRACController:
                 self.psi[idx, idx] = sign[idx] * floor[idx]
 
 
-def integral_of_decay(A: np.ndarray, h: float) -> np.ndarray:
-    """int_0^h expm(-A tau) d tau (the exact integral of epsilon over one period, times eps_0^-1).
+def integral_of_decay(A: np.ndarray, h: float, terms: int = 14) -> np.ndarray:
+    """int_0^h expm(-A tau) d tau: the exact integral of epsilon over one period (per unit eps_0).
 
-    Computed as the top-right block of expm([[-A h, I h], [0, 0]]) (no inverse of A, so A may be singular).
+    Scaling and squaring on the pair (E, I) = (expm(-A t), int_0^t expm(-A tau) d tau): a Taylor series
+    on t = h / 2^s with ||A t|| <= 1/4 (truncation below 1e-16), then s doublings
+    E(2t) = E(t)^2, I(2t) = I(t) + E(t) I(t). No inverse of A is needed, so A may be singular, and
+    for the large ||A h|| of the paper's D (about 1e3) the doublings keep it a contraction. (Same
+    result as the block exponential expm([[-A h, I h], [0, 0]]) to round-off, which the tests check;
+    scipy's expm was two orders slower on these nearly nilpotent blocks.)
     """
     m = A.shape[0]
-    M = np.zeros((2 * m, 2 * m))
-    M[:m, :m] = -A * h
-    M[:m, m:] = np.eye(m) * h
-    return scipy.linalg.expm(M)[:m, m:]
+    X = -np.asarray(A, dtype=float) * h
+    nrm = float(np.max(np.sum(np.abs(X), axis=1))) if m else 0.0
+    s = int(np.ceil(np.log2(nrm / 0.25))) if nrm > 0.25 else 0
+    X = X / 2.0**s
+    eye = np.eye(m)
+    term = eye
+    E = eye.copy()
+    J = eye.copy()
+    for k in range(1, terms + 1):
+        term = term @ X / k
+        E += term
+        J += term / (k + 1)
+    integral = (h / 2.0**s) * J
+    for _ in range(s):
+        integral = integral + E @ integral
+        E = E @ E
+    return integral
