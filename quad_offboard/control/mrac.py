@@ -93,13 +93,14 @@ class MRACConfig:
     ``filter_unit_dc`` uses F(s) = f(0)/f(s) (unit DC gain) instead of the monic 1/f(s): a constant
     scale commutes with everything, but it keeps zeta, rho, e_bar of order of the signals whatever the
     filter pole, so the 1 of m^2 (eq. 41) does not swamp a fast filter.
-    ``bias`` appends a constant entry to omega (``bias_value``, default f(0), so that its filtered
-    regressor F[bias] settles at 1 and adapts as fast as the others).
+    ``bias`` appends a constant entry to omega (``bias_value``, default f(0) / F's DC gain, so that its
+    filtered regressor F[bias] settles at 1).
     ``bias_inputs`` lists the inputs (0-based) whose bias entry adapts (default: all).
     ``regressor_scaling: nominal`` uses Gamma_theta = theta_gain diag(c_i^2) in eq. 42 instead of a
     scalar, with c_i = max_l |(Theta_0 K_p_hat^T)_il| (what omega_i contributes to y_l^(l_l) under the
-    nominal design; for the bias entry max |K_p_hat u_hat|, the trim's share): every regressor then carries a comparable share of the error, so the weakly
-    excited (velocity, attitude-rate) directions no longer adapt orders of magnitude slower.
+    nominal design; for the bias entry max |K_p_hat u_hat|, the trim's share): every regressor then
+    carries a comparable share of the error, so the weakly excited (velocity, attitude-rate)
+    directions no longer adapt orders of magnitude slower.
     ``psi_gain`` and ``lambda_gain`` scale eq. 42 (D is multiplied by it), Gamma and Gamma_lambda_i
     (both a multiple of I). ``psi_init``: ``identity-S`` = S(0) = I, L(0) = I (the paper), or ``hfg`` =
     Psi(0) = L_hat^{-1} K_p_hat and lambda(0) from L_hat (the LDS of the estimated K_p for this gamma).
