@@ -45,7 +45,8 @@ def main(argv: list[str] | None = None) -> int:
     runs = []
     table = Table(title=f"in-process runs ({args.plant}, {args.rate:g} Hz); lengths in mm")
     for col in ("scenario", "controller", "diverged", *SHOWN, "speed_x"):
-        table.add_column(col.replace("_s", " s").replace("_m", "").replace("_pct", " %"), justify="right")
+        head = col[:-2] + " (s)" if col.endswith("_s") else col[:-2] if col.endswith("_m") else col
+        table.add_column(head.replace("_pct", " (%)"), justify="right")
     for name in args.scenarios:
         sc = load_scenario(name)
         for preset in args.controllers:
