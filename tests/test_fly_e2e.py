@@ -134,7 +134,7 @@ def test_rates_output_flies_circle_on_the_sitl_rate_loop(sitl_factory, tmp_path)
     rec = read_controller_log(tmp_path / "log" / "controller_log.csv")
     assert rec.meta["plant_kind"] == "rates" and rec.input_names == ("F_z", "p", "q", "r")
     print(f"rates output, circle RMS over the last 4 s: {doc['rms_error_last4s_m'] * 1e3:.3f} mm")
-    assert doc["rms_error_last4s_m"] < 0.02
+    assert doc["rms_error_last4s_m"] < 0.005  # fixed on the same path: about 10 mm
 
 
 def _wait_rows(path: Path, rows: int, timeout: float, proc: subprocess.Popen) -> None:
