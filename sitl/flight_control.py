@@ -259,7 +259,8 @@ class FlightController:
         self._prev_rates: np.ndarray | None = None
         self._rate_d = np.zeros(3)
         self._prev_vel: np.ndarray | None = None
-        self._vel_sp_smooth: np.ndarray | None = None
+        self._p_ref: np.ndarray | None = None
+        self._v_ref = np.zeros(3)
         self._yaw_rate_ff = 0.0
         self._omega_r = 0.0
         self._last_fz = 0.0
@@ -357,7 +358,7 @@ class FlightController:
         if kind in (PositionSetpoint, LandSetpoint) and self._kind not in (PositionSetpoint, LandSetpoint):
             self._vel_int[:] = 0.0
             self._prev_vel = None
-            self._vel_sp_smooth = None
+            self._p_ref = None
         self._yaw_sp = None
         self._land_xy = None
         self._kind = kind
@@ -372,27 +373,45 @@ class FlightController:
 
     def _position_control(self, dt: float, s: _FlightState, sp: PositionSetpoint | LandSetpoint
                           ) -> tuple[np.ndarray, float]:
+        """Position/velocity setpoint -> smooth reference (p_ref, v_ref, a_ref) -> velocity setpoint.
+
+        The reference is what PX4's trajectory generators give its position controller: it moves
+        towards the target with the velocity limits and with accelerations limited to MPC_ACC_*, so
+        a step is flown as a ramp and the velocity integrators do not wind up. The feedback
+        (position P around the reference) sees the measurement unfiltered.
+        """
         g = self.gains
         self._yaw_rate_ff = 0.0
         yaw_now = float(s.euler[2])
+        if self._p_ref is None or s.landed:
+            self._p_ref = s.position.copy()
+            self._v_ref = s.velocity.copy() if not s.landed else np.zeros(3)
+        kp = np.array([g.pos_p_xy, g.pos_p_xy, g.pos_p_z])
+        use_pos = np.zeros(3, dtype=bool)
+        target = np.zeros(3)
+        v_des = np.zeros(3)
         if isinstance(sp, LandSetpoint):
             if self._land_xy is None:
                 self._land_xy = np.asarray(sp.hold_xy if sp.hold_xy is not None else s.position[:2], float)
-            vel_sp = np.zeros(3)
-            vel_sp[:2] = g.pos_p_xy * (self._land_xy - s.position[:2])
-            vel_sp[2] = sp.descent_rate
+            use_pos[:2] = True
+            target[:2] = self._land_xy
+            v_des[2] = sp.descent_rate
             if self._yaw_sp is None:
                 self._yaw_sp = yaw_now
         else:
-            vel_sp = np.zeros(3) if sp.velocity is None else np.asarray(sp.velocity, float)
+            if sp.velocity is not None:
+                v_des = np.asarray(sp.velocity, float).copy()
             if sp.position is not None:
-                err = np.asarray(sp.position, float) - s.position
-                vel_sp = vel_sp + np.array([g.pos_p_xy * err[0], g.pos_p_xy * err[1], g.pos_p_z * err[2]])
+                use_pos[:] = True
+                target = np.asarray(sp.position, float)
             if sp.yaw is not None:
-                # turn towards the heading at no more than MPC_YAWRAUTO_MAX (PX4 auto modes)
+                # turn towards the heading at no more than MPC_YAWRAUTO_MAX (PX4 auto modes), slowing
+                # down in time to stop on it with the yaw authority there is
                 cur = yaw_now if self._yaw_sp is None else self._yaw_sp
                 yaw_err = math.remainder(sp.yaw - cur, 2.0 * math.pi)
-                lim = math.radians(g.yaw_rate_auto_max_deg_s) * dt
+                rate = min(math.radians(g.yaw_rate_auto_max_deg_s),
+                           math.sqrt(2.0 * self._yaw_decel * abs(yaw_err)))
+                lim = rate * dt
                 self._yaw_sp = cur + min(max(yaw_err, -lim), lim)
                 self._yaw_rate_ff = (self._yaw_sp - cur) / dt
             elif sp.yaw_rate is not None:
@@ -400,20 +419,22 @@ class FlightController:
                 self._yaw_rate_ff = sp.yaw_rate
             elif self._yaw_sp is None:
                 self._yaw_sp = yaw_now
-        # velocity limits
-        n_xy = float(np.hypot(vel_sp[0], vel_sp[1]))
-        if n_xy > g.vel_max_xy:
-            vel_sp[:2] *= g.vel_max_xy / n_xy
-        vel_sp[2] = min(max(vel_sp[2], -g.vel_max_up), g.vel_max_down)
-        # slew limit with acceleration feed-forward
-        prev = s.velocity.copy() if (self._vel_sp_smooth is None or s.landed) else self._vel_sp_smooth
-        step = vel_sp - prev
+        # reference: velocity towards the target (P on the reference, not on the measurement) ...
+        v_des = np.where(use_pos, v_des + kp * (target - self._p_ref), v_des)
+        v_des = _limit_velocity(v_des, g)
+        # ... reached with limited acceleration
+        step = v_des - self._v_ref
         n_xy = float(np.hypot(step[0], step[1]))
         if n_xy > g.acc_max_xy * dt:
             step[:2] *= g.acc_max_xy * dt / n_xy
         step[2] = min(max(step[2], -g.acc_max_up * dt), g.acc_max_down * dt)
-        self._vel_sp_smooth = prev + step
-        return self._velocity_control(dt, s, self._vel_sp_smooth, self._yaw_sp, step / dt)
+        a_ref = step / dt
+        self._v_ref = self._v_ref + step
+        self._p_ref = np.where(use_pos, self._p_ref + self._v_ref * dt, s.position)
+        # feedback around the reference
+        vel_sp = self._v_ref + np.where(use_pos, kp * (self._p_ref - s.position), 0.0)
+        vel_sp = _limit_velocity(vel_sp, g)
+        return self._velocity_control(dt, s, vel_sp, self._yaw_sp, a_ref)
 
     def _velocity_control(self, dt: float, s: _FlightState, vel_sp: np.ndarray, yaw_sp: float,
                           acc_ff: np.ndarray | None = None) -> tuple[np.ndarray, float]:
@@ -615,6 +636,16 @@ def _shortest_arc(v1: np.ndarray, v2: np.ndarray) -> np.ndarray:
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """a x b for 3-vectors (``np.cross`` costs ~15 us per call on 3-vectors; this runs every period)."""
     return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+
+
+def _limit_velocity(v: np.ndarray, g: FlightControlGains) -> np.ndarray:
+    """Velocity (NED) limited to vel_max_xy horizontally and vel_max_up / vel_max_down vertically."""
+    v = np.array(v, dtype=float)
+    n_xy = float(np.hypot(v[0], v[1]))
+    if n_xy > g.vel_max_xy:
+        v[:2] *= g.vel_max_xy / n_xy
+    v[2] = min(max(v[2], -g.vel_max_up), g.vel_max_down)
+    return v
 
 
 def _limit_tilt(body_z: np.ndarray, tilt_max: float) -> np.ndarray:

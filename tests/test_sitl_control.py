@@ -285,6 +285,6 @@ def test_holds_position_with_sensor_noise_and_telemetry_latency():
     fly(veh, fc, sp, 0.3)
     veh.release_hold()
     traj = fly(veh, fc, sp, 4.0)
-    assert np.abs(traj[:, 0:3] - [0.0, 0.0, -5.0]).max() < 0.25
+    assert np.abs(traj[:, 0:3] - [0.0, 0.0, -5.0]).max() < 0.1
     assert np.degrees(np.abs(traj[:, 3:5])).max() < 5.0
     assert fc.hover_thrust == pytest.approx(veh.params.hover_throttle, rel=0.03)
