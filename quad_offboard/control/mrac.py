@@ -323,17 +323,18 @@ class MRACController:
         """Which entries of Theta adapt: all (``full``) or the nominal support (``nominal-support``):
         the entries where Theta_0 is nonzero, plus the bias row (the channel structure of eq. 26)."""
         if self.config.mask == "full":
-            return np.ones((self.n_omega, self.m), dtype=bool)
-        tol = 1e-9 * np.max(np.abs(self.theta0), axis=0, keepdims=True)
-        mask = np.abs(self.theta0) > tol
+            mask = np.ones((self.n_omega, self.m), dtype=bool)
+        else:
+            tol = 1e-9 * np.max(np.abs(self.theta0), axis=0, keepdims=True)
+            mask = np.abs(self.theta0) > tol
         if self.config.bias:
             mask[-1, :] = True
-        if self.config.bias and self.config.bias_inputs is not None:
-            bad = [i for i in self.config.bias_inputs if not 0 <= i < self.m]
-            if bad:
-                raise ConfigError(f"bias_inputs: {bad} are not input indices 0..{self.m - 1}")
-            mask[-1, :] = False
-            mask[-1, self.config.bias_inputs] = True
+            if self.config.bias_inputs is not None:
+                bad = [i for i in self.config.bias_inputs if not 0 <= i < self.m]
+                if bad:
+                    raise ConfigError(f"bias_inputs: {bad} are not input indices 0..{self.m - 1}")
+                mask[-1, :] = False
+                mask[-1, self.config.bias_inputs] = True
         return mask
 
     def _regressor_gains(self) -> np.ndarray:
