@@ -71,13 +71,9 @@ def test_zoh_advance_and_reference_model_initial_state():
     flt = VectorFilter(f, (np.array([1.0]),), 2, H, hold="zoh")
     v = np.array([[1.0, -2.0]] * 50)
     out = np.array([flt.advance(vk)[0] for vk in v])
-    t = np.arange(1, 51) * H
-    _, ref, _ = scipy.signal.lsim(([1.0], f), v[:, 0], np.concatenate([[0.0], t])[:-1] * 0 + np.arange(50) * H,
-                                  interp=False)
     _, ref_next, _ = scipy.signal.lsim(([1.0], f), np.ones(51), np.arange(51) * H, interp=False)
     assert np.allclose(out[:, 0], ref_next[1:], atol=1e-12)
     assert np.allclose(out[:, 1], -2 * ref_next[1:], atol=1e-12)
-    assert ref.shape == (50,)
     # a reference model started at [y, y'] = [1, -0.5] with no input follows the free response
     d = np.poly([-2.0, -2.0])
     rm = VectorFilter(d, (np.array([1.0]),), 1, H)
@@ -215,8 +211,8 @@ def test_diagnostics_and_bad_options(tmp_path):
 def test_projection_bounds_raise_the_alarm(tmp_path):
     """A tight projection clips Theta at its bound and reports it through the alarm diagnostic."""
     p = tmp_path / "tight.yaml"
-    p.write_text("type: mrac\ngamma: inverse-hfg\npsi_init: hfg\ntheta_gain: 50.0\nregressor_scaling: nominal\n"
-                 "robust: {theta_bound_rel: 0.001}\n")
+    p.write_text("type: mrac\ngamma: inverse-hfg\npsi_init: hfg\ntheta_gain: 50.0\n"
+                 "regressor_scaling: nominal\nrobust: {theta_bound_rel: 0.001}\n")
     ctrl = build_controller(p, EST)
     alarms = []
     truth = design_plant(TRUE)
