@@ -22,8 +22,10 @@ import math
 import select
 import struct
 import time
-from dataclasses import dataclass
+from collections import deque
+from dataclasses import dataclass, field
 
+import numpy as np
 from pymavlink import mavftp_op
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
@@ -44,27 +46,36 @@ SETPOINT_TYPES = ("SET_ATTITUDE_TARGET", "SET_POSITION_TARGET_LOCAL_NED", "SET_A
 MAX_LAG_S = 0.5
 #: At most one STATUSTEXT about rejected setpoints per this many wall seconds.
 REJECT_TEXT_INTERVAL_S = 1.0
+#: Ticks kept for the pacing percentile.
+PACING_WINDOW = 100_000
 FTP_ERR_FAIL = 1
 FTP_ERR_FILE_NOT_FOUND = 10
 
 
 @dataclass
 class PacingStats:
-    """How well the real-time loop kept its schedule (lateness of tick starts, wall seconds)."""
+    """How well the real-time loop kept its schedule (lateness of tick starts, wall seconds; the
+    percentile is over the last :data:`PACING_WINDOW` ticks)."""
 
     ticks: int = 0
     late_sum_s: float = 0.0
     late_max_s: float = 0.0
     overruns: int = 0
+    recent: deque = field(default_factory=lambda: deque(maxlen=PACING_WINDOW))
 
     def record(self, late_s: float) -> None:
         self.ticks += 1
         self.late_sum_s += late_s
         self.late_max_s = max(self.late_max_s, late_s)
+        self.recent.append(late_s)
 
     @property
     def late_mean_s(self) -> float:
         return self.late_sum_s / self.ticks if self.ticks else 0.0
+
+    @property
+    def late_p99_s(self) -> float:
+        return float(np.percentile(np.asarray(self.recent), 99)) if self.recent else 0.0
 
 
 @dataclass
@@ -547,7 +558,8 @@ class Sitl:
         if self.lockstep:
             text += f"; lockstep advances {self.ls.advances} stale {self.ls.stale}"
         else:
-            text += (f"; pacing late mean {self.pacing.late_mean_s * 1e3:.3f} ms max "
-                     f"{self.pacing.late_max_s * 1e3:.3f} ms overruns {self.pacing.overruns}")
+            pc = self.pacing
+            text += (f"; pacing late mean {pc.late_mean_s * 1e3:.3f} ms p99 {pc.late_p99_s * 1e3:.3f} ms "
+                     f"max {pc.late_max_s * 1e3:.3f} ms overruns {pc.overruns}")
         return text
 
