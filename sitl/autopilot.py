@@ -494,12 +494,11 @@ class Autopilot:
         if self._takeoff is None:
             p = self._pos()
             self._takeoff = PositionSetpoint(position=(float(p[0]), float(p[1]), -alt), yaw=self._yaw())
+        target = self._takeoff
         if self._pos()[2] <= -alt + 0.15:
-            hold = self.mode_named("AUTO.LOITER")
-            self._enter(hold, "takeoff complete")
-            self._hold = self._takeoff
-            return self._hold
-        return self._takeoff
+            self._enter(self.mode_named("AUTO.LOITER"), "takeoff complete")
+            self._hold = target
+        return target
 
     def _rtl_setpoint(self) -> Setpoint:
         p = self._pos()

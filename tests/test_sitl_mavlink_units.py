@@ -241,3 +241,39 @@ def test_cli_reports_errors_and_exits_2(capsys):
     assert "did you mean 'hover'" in capsys.readouterr().err
     assert main(["--param", "COM_OF_LOSS_T=99", "--offboard-port", "0", "--no-gcs"]) == 2
     assert "out of range" in capsys.readouterr().err
+
+
+def test_takeoff_climbs_to_mis_takeoff_alt_then_holds():
+    ap = Autopilot("px4", table(), HomeConfig())
+    step(ap, 0.0)
+    assert ap.handle_command(M.MAV_CMD_NAV_TAKEOFF, [math.nan] * 7).result == M.MAV_RESULT_ACCEPTED
+    assert ap.mode.name == "AUTO.TAKEOFF"
+    assert isinstance(step(ap, 0.1), IdleSetpoint)  # disarmed: waits
+    ap.arm()
+    sp = step(ap, 0.2)
+    assert sp.position == (0.0, 0.0, -2.5)  # MIS_TAKEOFF_ALT above home
+    assert ap.landed_state == M.MAV_LANDED_STATE_ON_GROUND
+    step(ap, 1.0, meas(-1.0, landed=False))
+    assert ap.landed_state == M.MAV_LANDED_STATE_TAKEOFF
+    sp = step(ap, 3.0, meas(-2.4, landed=False))
+    assert ap.mode.name == "AUTO.LOITER" and sp.position == (0.0, 0.0, -2.5)
+    # AMSL altitude in param7 (home at 488 m): 10 m above home
+    ap.handle_command(M.MAV_CMD_NAV_TAKEOFF, [math.nan] * 6 + [498.0])
+    assert step(ap, 3.1, meas(-2.5, landed=False)).position[2] == -10.0
+
+
+def test_ardupilot_guided_position_targets():
+    ap = Autopilot("ardupilot", table("ardupilot"), HomeConfig())
+    step(ap, 0.0)
+    ap.request_mode(4)
+    ap.arm()
+    assert ap.handle_command(M.MAV_CMD_NAV_TAKEOFF, [math.nan] * 6 + [3.0]).result == M.MAV_RESULT_ACCEPTED
+    assert step(ap, 0.1).position == (0.0, 0.0, -3.0)
+    msg = ENC.set_position_target_local_ned_encode(0, 1, 1, M.MAV_FRAME_LOCAL_NED, 0b110111111000,
+                                                  1.0, 2.0, -4.0, 0, 0, 0, 0, 0, 0, 0, 0)
+    assert ap.handle_setpoint(mavlink.MAVLink(None).decode(bytearray(msg.pack(ENC)))).used
+    assert step(ap, 0.2, meas(-3.0, landed=False)).position == (1.0, 2.0, -4.0)
+    below = ENC.set_position_target_local_ned_encode(0, 1, 1, M.MAV_FRAME_LOCAL_NED, 0b110111111000,
+                                                    0.0, 0.0, 3.0, 0, 0, 0, 0, 0, 0, 0, 0)
+    res = ap.handle_setpoint(mavlink.MAVLink(None).decode(bytearray(below.pack(ENC))))
+    assert "below the ground" in res.error
