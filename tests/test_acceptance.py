@@ -1,0 +1,68 @@
+"""Acceptance ("Must show", issue 2) on the NONLINEAR 110 % plant through the in-process simulator.
+
+recommended: elevation overshoot < 1 %, t90 <= 3.0 s, steady-state error < 1 mm, pulse back within
+2 cm in <= 4.0 s; elevation-persistent back within 2 cm in <= 6.5 s; circle RMS position error over the
+last 4 s <= 1 mm and altitude RMS <= 1 mm while fixed stays >= 5 mm. paper: every scenario without NaN.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import numpy as np
+import pytest
+
+from quad_offboard.config import CONFIG_ROOT
+from quad_offboard.control import build_controller
+from quad_offboard.metrics import compute_metrics
+from quad_offboard.scenario import load_scenario
+from quad_offboard.sim.closed_loop import simulate
+from quad_offboard.vehicle.params import load_vehicle
+
+SCENARIOS = sorted(p.stem for p in (CONFIG_ROOT / "scenarios").glob("*.yaml"))
+
+
+@functools.cache
+def run(scenario: str, preset: str):
+    sc = load_scenario(scenario)
+    est = load_vehicle(sc.truth.vehicle)
+    ctrl = build_controller(preset, est, heading_rad=np.radians(sc.heading_deg))
+    rec = simulate(sc, ctrl, estimated=est)
+    return rec, compute_metrics(rec)
+
+
+def test_recommended_elevation():
+    _, m = run("elevation", "recommended")
+    assert not m["diverged"]
+    assert m["overshoot_pct"] < 1.0
+    assert m["t90_s"] is not None and m["t90_s"] <= 3.0
+    assert m["steady_state_error_m"] < 1e-3
+    assert m["disturbance_recovery_s"] is not None and m["disturbance_recovery_s"] <= 4.0
+
+
+def test_recommended_elevation_persistent():
+    _, m = run("elevation-persistent", "recommended")
+    assert not m["diverged"]
+    assert m["disturbance_recovery_s"] is not None and m["disturbance_recovery_s"] <= 6.5
+
+
+def test_recommended_circle_beats_fixed():
+    _, m = run("circle", "recommended")
+    _, f = run("circle", "fixed")
+    assert not m["diverged"] and not f["diverged"]
+    assert m["rms_error_last4s_m"] <= 1e-3
+    assert m["altitude_rms_last4s_m"] <= 1e-3
+    assert f["rms_error_last4s_m"] >= 5e-3
+
+
+@pytest.mark.parametrize("scenario", SCENARIOS)
+def test_paper_never_produces_nan(scenario):
+    """The printed law stays numerically finite on every scenario; where it flies the vehicle out of
+    the envelope the simulator reports ``diverged`` (docs/claims.md says where and when)."""
+    rec, m = run(scenario, "paper")
+    assert len(rec.t) > 0
+    assert np.all(np.isfinite(rec.u)) and np.all(np.isfinite(rec.y_m)) and np.all(np.isfinite(rec.e))
+    for name, series in rec.diagnostics.items():
+        assert np.all(np.isfinite(series)), name
+    if not m["diverged"]:
+        assert rec.t[-1] == pytest.approx(load_scenario(scenario).duration_s, abs=0.01)
