@@ -150,6 +150,7 @@ class Sitl:
         self._reject_text_at = -math.inf
         self._status_id = 0
         self._wall_start = time.monotonic()
+        self._hb_wall = -math.inf
         self._observe()
 
     # --- lifecycle ------------------------------------------------------------------------------------------
@@ -243,6 +244,8 @@ class Sitl:
             for msg_id in ls.streams.due(self.time_us):
                 if self.lockstep and msg_id in TICK_BURST:
                     continue  # lockstep: sent with the tick burst instead
+                if msg_id == M.MAVLINK_MSG_ID_HEARTBEAT:
+                    self._hb_wall = time.monotonic()
                 msg = self.build(ls.link, msg_id)
                 if msg is not None:
                     ls.link.send(msg)
@@ -256,6 +259,7 @@ class Sitl:
 
     def send_heartbeat(self) -> None:
         self._snap = None
+        self._hb_wall = time.monotonic()
         for ls in self.links:
             ls.link.send(self.build(ls.link, M.MAVLINK_MSG_ID_HEARTBEAT))
 
@@ -546,7 +550,9 @@ class Sitl:
                     st.controller = None
                     for ls in self.links:
                         ls.bursts = True
-            self.poll(min(st.keepalive_due - now, 0.2))
+            elif now - self._hb_wall >= self.cfg.lockstep.keepalive_s:
+                self.send_heartbeat()  # a slow client (e.g. 20 Hz setpoints) must not lose the vehicle
+            self.poll(min(st.keepalive_due - now, self._hb_wall + self.cfg.lockstep.keepalive_s - now, 0.2))
 
     def summary(self) -> str:
         rx = sum(s.link.stats.rx_messages for s in self.links)
