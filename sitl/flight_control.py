@@ -45,6 +45,7 @@ from quad_offboard.vehicle import (
 )
 from sitl.setpoints import (
     ActuatorSetpoint,
+    AttitudeClimbSetpoint,
     AttitudeSetpoint,
     IdleSetpoint,
     LandSetpoint,
@@ -344,6 +345,12 @@ class FlightController:
             if setpoint.body_rates is not None:
                 ff = np.asarray(setpoint.body_rates)
             rates_sp = self._attitude_control(s, q_sp, ff)
+        elif isinstance(setpoint, AttitudeClimbSetpoint):
+            q_sp = np.asarray(setpoint.q, dtype=float)
+            thrust = self._climb_control(dt, s, q_sp, setpoint.climb_rate)
+            if setpoint.body_rates is not None:
+                ff = np.asarray(setpoint.body_rates)
+            rates_sp = self._attitude_control(s, q_sp, ff)
         elif isinstance(setpoint, RatesSetpoint):
             q_sp, thrust = None, setpoint.thrust
             rates_sp = np.asarray(setpoint.body_rates, dtype=float)
@@ -355,6 +362,8 @@ class FlightController:
         return self.mix(u)
 
     def _on_new_kind(self, kind: type, s: _FlightState) -> None:
+        if kind is AttitudeClimbSetpoint:
+            self._vel_int[:] = 0.0
         if kind in (PositionSetpoint, LandSetpoint) and self._kind not in (PositionSetpoint, LandSetpoint):
             self._vel_int[:] = 0.0
             self._prev_vel = None
@@ -484,6 +493,22 @@ class FlightController:
         self.last_thrust_vector = thr
         thrust = float(np.linalg.norm(thr))
         return attitude_from_thrust_vector(-thr, yaw_sp), thrust
+
+    def _climb_control(self, dt: float, s: _FlightState, q_sp: np.ndarray, climb_rate: float) -> float:
+        """Collective thrust (0..1) that flies *climb_rate* (m/s, up) at attitude *q_sp*: the vertical
+        velocity PI of the position controller, divided by the tilt of the attitude setpoint."""
+        g = self.gains
+        grav, hover = self.params.g, self._hover_thrust
+        vz_sp = min(max(-climb_rate, -g.vel_max_up), g.vel_max_down)
+        err = vz_sp - s.velocity[2]
+        acc_z = g.vel_p_z * err + self._vel_int[2]
+        cos_tilt = max(float(_dcm_z(q_sp)[2]), 0.3)
+        thrust = hover * (1.0 - acc_z / grav) / cos_tilt
+        saturated = thrust > g.thrust_max or thrust < g.thrust_min
+        thrust = min(max(thrust, g.thrust_min), g.thrust_max)
+        if not (saturated or s.landed):
+            self._vel_int[2] = min(max(self._vel_int[2] + g.vel_i_z * err * dt, -grav), grav)
+        return thrust
 
     # --- attitude (mc_att_control) ------------------------------------------------------------------------
 

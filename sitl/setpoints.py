@@ -108,6 +108,30 @@ class AttitudeSetpoint:
 
 
 @dataclass(frozen=True)
+class AttitudeClimbSetpoint:
+    """Attitude with a climb rate instead of a thrust (ArduPilot GUIDED_NOGPS, where SET_ATTITUDE_TARGET
+    thrust 0.5 means "hold altitude"): ``q`` (w, x, y, z), ``climb_rate`` m/s (up positive), optional
+    body-rate feed-forward. The collective thrust comes from the internal vertical-velocity loop."""
+
+    q: tuple[float, float, float, float]
+    climb_rate: float
+    body_rates: tuple[float, float, float] | None = None
+
+    def __post_init__(self) -> None:
+        q = np.array(_finite_tuple("q", self.q, 4))
+        n = float(np.linalg.norm(q))
+        if not 0.5 < n < 1.5:
+            raise SetpointError(f"q: quaternion norm must be close to 1, got {n:.3g} for {q.tolist()}")
+        object.__setattr__(self, "q", tuple(float(v) for v in q / n))
+        c = _finite("climb_rate", self.climb_rate)
+        if abs(c) > MAX_SPEED_M_S:
+            raise SetpointError(f"climb_rate: must be within {MAX_SPEED_M_S:g} m/s, got {c}")
+        object.__setattr__(self, "climb_rate", c)
+        if self.body_rates is not None:
+            object.__setattr__(self, "body_rates", _rates("body_rates", self.body_rates))
+
+
+@dataclass(frozen=True)
 class RatesSetpoint:
     """SET_ATTITUDE_TARGET with body rates only: ``body_rates`` (p, q, r) rad/s, ``thrust`` 0..1."""
 
@@ -177,8 +201,8 @@ class IdleSetpoint:
     """Disarmed: motors at rest (zero wrench)."""
 
 
-Setpoint = (ActuatorSetpoint | AttitudeSetpoint | RatesSetpoint | PositionSetpoint | LandSetpoint
-            | IdleSetpoint)
+Setpoint = (ActuatorSetpoint | AttitudeSetpoint | AttitudeClimbSetpoint | RatesSetpoint | PositionSetpoint
+            | LandSetpoint | IdleSetpoint)
 
 
 def actuator_to_wrench(controls, params: VehicleParams) -> np.ndarray:

@@ -16,6 +16,7 @@ from quad_offboard.vehicle import inverse_motor_map, load_vehicle, motor_map
 from sitl.flight_control import FlightControlGains, FlightController, gains_from_dict
 from sitl.setpoints import (
     ActuatorSetpoint,
+    AttitudeClimbSetpoint,
     AttitudeSetpoint,
     IdleSetpoint,
     LandSetpoint,
@@ -288,3 +289,17 @@ def test_holds_position_with_sensor_noise_and_telemetry_latency():
     assert np.abs(traj[:, 0:3] - [0.0, 0.0, -5.0]).max() < 0.1
     assert np.degrees(np.abs(traj[:, 3:5])).max() < 5.0
     assert fc.hover_thrust == pytest.approx(veh.params.hover_throttle, rel=0.03)
+
+
+def test_attitude_with_climb_rate_holds_altitude_and_climbs():
+    """ArduPilot GUIDED_NOGPS semantics: attitude + climb rate (thrust 0.5 = hold altitude)."""
+    veh, fc = hovering(-10.0)
+    tilted = Rotation.from_euler("ZYX", [0.0, 0.0, math.radians(10)]).as_quat(scalar_first=True)
+    traj = fly(veh, fc, AttitudeClimbSetpoint(q=tuple(tilted), climb_rate=0.0), 3.0)
+    assert np.abs(traj[:, 2] + 10.0).max() < 0.1  # altitude held while tilted
+    assert math.degrees(traj[-1, 3]) == pytest.approx(10.0, abs=0.5)
+    assert traj[-1, 7] > 1.0  # and it drifts east, as a tilted vehicle does
+    traj = fly(veh, fc, AttitudeClimbSetpoint(q=(1.0, 0.0, 0.0, 0.0), climb_rate=1.0), 2.5)
+    assert traj[-1, 8] == pytest.approx(-1.0, abs=0.05)
+    with pytest.raises(SetpointError, match="climb_rate: must be finite"):
+        AttitudeClimbSetpoint(q=(1.0, 0.0, 0.0, 0.0), climb_rate=math.nan)
