@@ -4,7 +4,9 @@
    configuration, and with drag + Dryden wind + sensor noise + telemetry latency + scripted events;
 2. flight-controller updates per second for each kind of setpoint (position, attitude, rates, actuator);
 3. closed loop (controller at 250 Hz, physics at 1 kHz, the paper's 110 % truth) in simulated seconds
-   per wall second: the ceiling a lockstep client can reach before any MAVLink cost.
+   per wall second: the ceiling a lockstep client can reach before any MAVLink cost;
+4. flight figures of the built-in controllers on the 110 % truth (simulated, so independent of the
+   machine): takeoff to 2 m, hold, landing touchdown speed, rate-step response, hover-thrust learning.
 
 Prints the figures and writes ``bench/results/bench_physics.json``.
 
@@ -24,7 +26,7 @@ import numpy as np
 from quad_offboard.scenario import Event, TruthSpec
 from quad_offboard.vehicle import load_vehicle
 from sitl.flight_control import FlightController
-from sitl.setpoints import ActuatorSetpoint, AttitudeSetpoint, PositionSetpoint, RatesSetpoint
+from sitl.setpoints import ActuatorSetpoint, AttitudeSetpoint, LandSetpoint, PositionSetpoint, RatesSetpoint
 from sitl.vehicle import SitlPhysicsConfig, TruthVehicle, physics_config_from_dict
 
 RESULTS = Path(__file__).resolve().parent / "results" / "bench_physics.json"
@@ -98,6 +100,50 @@ def closed_loop(seconds: float) -> dict:
             "control_rate_hz": 250.0, "physics_rate_hz": veh.config.physics_rate_hz}
 
 
+def _fly(veh: TruthVehicle, fc: FlightController, sp, seconds: float, dt: float = 0.004) -> np.ndarray:
+    rows = []
+    for _ in range(int(round(seconds / dt))):
+        veh.step(dt, fc.update(dt, veh.measurement(), sp))
+        rows.append(np.concatenate([[veh.t], veh.x, veh.measurement().body_rates, [fc.hover_thrust]]))
+    return np.array(rows)
+
+
+def flight_figures() -> dict:
+    out = {}
+    # takeoff from the ground to 2 m
+    veh, fc = TruthVehicle(P, TRUTH), FlightController(P, rate_hz=250.0)
+    veh.spawn(np.zeros(12))
+    tr = _fly(veh, fc, PositionSetpoint(position=(0.0, 0.0, -2.0)), 8.0)
+    z = -tr[:, 3]
+    out["takeoff_2m"] = {"t_95pct_s": float(tr[np.argmax(z >= 1.9), 0]), "overshoot_m": float(z.max() - 2.0),
+                         "final_error_m": float(abs(z[-1] - 2.0))}
+    # hold at 2 m for 5 s (after the takeoff), then land
+    tr = _fly(veh, fc, PositionSetpoint(position=(0.0, 0.0, -2.0)), 5.0)
+    out["hold"] = {"max_deviation_m": float(np.abs(tr[:, 1:4] - [0.0, 0.0, -2.0]).max()),
+                   "hover_thrust_estimate": float(tr[-1, -1]), "hover_thrust_true": veh.params.hover_throttle,
+                   "hover_thrust_parameter": P.hover_throttle}
+    tr = _fly(veh, fc, LandSetpoint(descent_rate=0.7), 6.0)
+    touch = int(np.argmax(tr[:, 3] >= 0.0))
+    out["land"] = {"landed": bool(veh.landed), "crashed": bool(veh.crashed),
+                   "touchdown_speed_m_s": float(tr[touch - 1, 9]),
+                   "time_to_touchdown_s": float(tr[touch, 0] - tr[0, 0])}
+    # roll-rate step 1 rad/s from hover at 20 m
+    veh, fc = TruthVehicle(P, TRUTH), FlightController(P, rate_hz=250.0)
+    x0 = np.zeros(12)
+    x0[2] = -20.0
+    veh.spawn(x0, hold=True)
+    _fly(veh, fc, PositionSetpoint(position=(0.0, 0.0, -20.0)), 0.3)
+    veh.release_hold()
+    _fly(veh, fc, PositionSetpoint(position=(0.0, 0.0, -20.0)), 2.0)
+    tr = _fly(veh, fc, RatesSetpoint(body_rates=(1.0, 0.0, 0.0), thrust=fc.hover_thrust), 0.8)
+    p = tr[:, 13]
+    t0 = tr[0, 0] - 0.004
+    out["roll_rate_step_1rad_s"] = {"t_63pct_s": float(tr[np.argmax(p >= 0.632), 0] - t0),
+                                    "overshoot_pct": float(100.0 * (p.max() - 1.0)),
+                                    "final_error_rad_s": float(abs(p[-1] - 1.0))}
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=5.0,
@@ -117,6 +163,7 @@ def main(argv: list[str] | None = None) -> int:
         "physics_full": physics_rate(full, args.seconds, EVENTS),
         "controller": controller_rate(max(args.seconds / 2.5, 0.4)),
         "closed_loop": closed_loop(2.0 * args.seconds),
+        "flight": flight_figures(),
         "machine": {"python": platform.python_version(), "platform": platform.platform(),
                     "numpy": np.__version__},
     }
@@ -129,6 +176,18 @@ def main(argv: list[str] | None = None) -> int:
     c = results["closed_loop"]
     print(f"closed loop (250 Hz ctrl, 1 kHz physics) {c['sim_s_per_wall_s']:.1f} sim s / wall s, "
           f"final error {c['final_position_error_m']:.3f} m")
+    fl = results["flight"]
+    to, hold = fl["takeoff_2m"], fl["hold"]
+    print(f"takeoff to 2 m: 95 % at {to['t_95pct_s']:.2f} s, overshoot {to['overshoot_m']:.3f} m; "
+          f"hold: max deviation {hold['max_deviation_m']:.3f} m, hover thrust "
+          f"{hold['hover_thrust_parameter']:.3f} -> {hold['hover_thrust_estimate']:.4f} "
+          f"(true {hold['hover_thrust_true']:.4f})")
+    print(f"land: touchdown {fl['land']['touchdown_speed_m_s']:.2f} m/s after "
+          f"{fl['land']['time_to_touchdown_s']:.2f} s, landed={fl['land']['landed']}, "
+          f"crashed={fl['land']['crashed']}")
+    r = fl["roll_rate_step_1rad_s"]
+    print(f"roll-rate step 1 rad/s: t63 {1000 * r['t_63pct_s']:.0f} ms, "
+          f"overshoot {r['overshoot_pct']:.0f} %, final error {r['final_error_rad_s']:.3f} rad/s")
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
     RESULTS.write_text(json.dumps(results, indent=2) + "\n")
     print(f"wrote {RESULTS}")
