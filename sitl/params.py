@@ -101,7 +101,6 @@ def px4_specs(hover_throttle: float, **common) -> list[ParamSpec]:
         ParamSpec("land_speed_m_s", "MPC_LAND_SPEED", 0.7, "landing descent speed (m/s)", 0.1, 5.0),
         ParamSpec("takeoff_alt_m", "MIS_TAKEOFF_ALT", 2.5, "default takeoff altitude (m above home)",
                   0.0, 100.0),
-        ParamSpec("takeoff_speed_m_s", "MPC_TKO_SPEED", 1.5, "takeoff climb speed (m/s)", 0.1, 5.0),
         *_common_specs(sysid_name="MAV_SYS_ID", **common),
     ]
 
@@ -118,12 +117,6 @@ def ardupilot_specs(hover_throttle: float, **common) -> list[ParamSpec]:
                   0.0, 127.0, integer=True),
         ParamSpec("hover_throttle", "MOT_THST_HOVER", hover_throttle, "hover thrust (0..1)", 0.125, 0.6875),
         ParamSpec("land_speed_m_s", "LAND_SPEED", 50.0, "landing descent speed (cm/s)", 30.0, 200.0,
-                  scale=0.01),
-        ParamSpec("climb_rate_max_m_s", "PILOT_SPEED_UP", 250.0, "max climb rate (cm/s) for thrust 1.0",
-                  50.0, 500.0, scale=0.01),
-        ParamSpec("descent_rate_max_m_s", "PILOT_SPEED_DN", 150.0, "max descent rate (cm/s) for thrust 0.0",
-                  50.0, 500.0, scale=0.01),
-        ParamSpec("takeoff_speed_m_s", "PILOT_TKOFF_SPD", 150.0, "takeoff climb speed (cm/s)", 50.0, 500.0,
                   scale=0.01),
     ]
     return specs + _common_specs(sysid_name="SYSID_THISMAV", **common)
