@@ -170,6 +170,13 @@ def test_sitl_killed_mid_flight_is_detected_within_half_a_second(sitl_factory, t
     rec = read_controller_log(tmp_path / "log" / "controller_log.csv")  # complete: summary written
     assert rec.summary["failsafe"].startswith("telemetry") and len(rec) == doc["ticks"] >= 300
     assert "telemetry timeout" in (tmp_path / "log" / "fly.log").read_text()
+    from pymavlink import mavutil  # the .tlog reads to its end, with the flight's setpoints in it
+
+    tlog = mavutil.mavlink_connection(str(tmp_path / "log" / "flight.tlog"))
+    types = set()
+    while (msg := tlog.recv_match()) is not None:
+        types.add(msg.get_type())
+    assert {"HEARTBEAT", "LOCAL_POSITION_NED", "SET_ACTUATOR_CONTROL_TARGET", "COMMAND_LONG"} <= types
 
 
 @pytest.mark.slow
