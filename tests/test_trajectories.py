@@ -151,3 +151,21 @@ def test_reference_input_rejects_mismatched_shapes():
     xi = modified_interactor([2, 4], -2.0)
     with pytest.raises(ValueError, match="needs derivatives up to order 4"):
         reference_input(xi, [2, 4], np.zeros((2, 3)))
+
+
+def test_waypoints_do_not_overshoot_and_hold_still_axes():
+    """PCHIP knot velocities: each segment stays (to < 1 mm) between its end points on every axis."""
+    rng = np.random.default_rng(0)
+    for _ in range(40):
+        n = int(rng.integers(3, 7))
+        pts = rng.uniform(-2, 2, (n, 4))
+        pts[:, 3] *= 40
+        times = np.cumsum(rng.uniform(0.5, 4, n))
+        traj = build_trajectory({"type": "waypoints", "points": pts.tolist(), "times_s": times.tolist()})
+        for k in range(n - 1):
+            y = np.array([traj.position(t) for t in np.linspace(times[k], times[k + 1], 60)])
+            lo, hi = np.minimum(pts[k, :3], pts[k + 1, :3]), np.maximum(pts[k, :3], pts[k + 1, :3])
+            assert np.all(y >= lo - 1e-3) and np.all(y <= hi + 1e-3)
+    box = build_trajectory({"type": "waypoints", "points": [[0, 0, 0, 0], [0, 0, -1, 0], [2, 0, -1, 0]],
+                            "times_s": [0.0, 3.0, 6.0]})
+    assert all(box.position(t)[0] == pytest.approx(0.0, abs=1e-12) for t in np.linspace(0, 3, 31))

@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
-from scipy.interpolate import BPoly
+from scipy.interpolate import BPoly, PchipInterpolator
 
 from quad_offboard.config import ConfigError
 from quad_offboard.trajectories.base import N_DERIVS, Trajectory, constant_derivatives, harmonic_derivatives
@@ -217,9 +217,10 @@ class WaypointsReference:
 
     Timing: either ``times_s`` (one time per point, increasing) or ``speed_m_s`` (segment duration
     = distance / speed, at least ``min_segment_s``, the first point at ``start_s``). Velocities at
-    interior points are the central differences of the neighbours (zero with ``stop_at_points``);
-    accelerations, jerks and snaps at the points are zero. Before the first time the first point is
-    held, after the last time the last.
+    interior points are the shape-preserving (PCHIP, Fritsch-Carlson) slopes of each axis, so the path
+    never overshoots a point along any axis and an axis that holds still between two points stays
+    still (zero with ``stop_at_points``); accelerations, jerks and snaps at the points are zero.
+    Before the first time the first point is held, after the last time the last.
     """
 
     type: Literal["waypoints"] = "waypoints"
@@ -261,7 +262,7 @@ class WaypointsReference:
         t = self.knot_times()
         vel = np.zeros_like(pts)
         if not self.stop_at_points and len(pts) > 2:
-            vel[1:-1] = (pts[2:] - pts[:-2]) / (t[2:] - t[:-2])[:, None]
+            vel[1:-1] = PchipInterpolator(t, pts, axis=0).derivative()(t[1:-1])
         # yi[k] = [value, d/dt, d2, d3, d4] at knot k, per axis
         polys = []
         for axis in range(4):
