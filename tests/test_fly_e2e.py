@@ -17,6 +17,7 @@ import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from quad_offboard.logs.controller_log import read_controller_log
@@ -274,3 +275,20 @@ def test_demo_on_sigterm_lands_and_stops_its_sitl(tmp_path):
     text = (log / "fly.log").read_text()
     assert "SIGTERM received" in text and "mode LAND confirmed in the heartbeat" in text
     assert not _processes_with(f"--offboard-remote {port}"), "the SITL child must be stopped"
+
+
+@pytest.mark.slow
+def test_real_time_flight_keeps_its_deadline_grid(sitl_factory, tmp_path):
+    """Not lockstep: the SITL runs on the wall clock, the loop on absolute deadlines (no drift)."""
+    sitl = sitl_factory("hover", lockstep=False)
+    cmd = [a for a in fly_command(sitl, "hover", tmp_path, "--duration", "2", controller=SUPERVISED)
+           if a != "--lockstep"]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=FLY_TIMEOUT_S,
+                          stdin=subprocess.DEVNULL)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    doc = json.loads((tmp_path / "fly.json").read_text())
+    assert doc["lockstep"] is False and doc["failsafe"] is None
+    assert doc["ticks"] + doc["timing"]["loop_overruns"] == 501  # t = 0, 4 ms, ..., 2 s
+    rec = read_controller_log(tmp_path / "log" / "controller_log.csv")
+    span_ms = float(np.nansum(rec.timing["loop_dt_ms"]))  # wall time from the first to the last tick
+    assert span_ms == pytest.approx(2000.0, abs=15.0)  # the grid, not 500 x (4 ms + lateness)

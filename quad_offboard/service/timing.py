@@ -57,7 +57,8 @@ class FixedRateClock:
         self._loop = loop or asyncio.get_running_loop()
         self.t0 = self._loop.time()
         self.k = -1
-        #: wake-up lateness of the last tick, s; appended to ``stats.jitter_s`` while ``record_jitter``
+        #: wake-up lateness of the last tick, s; appended to ``stats.jitter_s`` (and skipped ticks counted
+        #: in ``stats.overruns``) while ``record_jitter`` is set
         self.lateness_s = 0.0
         self.record_jitter = True
 
@@ -72,7 +73,8 @@ class FixedRateClock:
         now = self._loop.time()
         if now - self.deadline(self.k) > self.max_lag_s:
             behind = int((now - self.deadline(self.k)) // self.period_s)
-            self.stats.overruns += behind
+            if self.record_jitter:
+                self.stats.overruns += behind
             self.k += behind
         due = self.deadline(self.k)
         if due > now:
