@@ -61,10 +61,14 @@ def test_rows_are_on_disk_before_close(tmp_path):
         w.write_tick(k * 0.004, np.zeros(12), out.y_m, out)
     live = read_controller_log(path)
     assert len(live) == 10 and live.summary == {}
+    # a 9-state x_p (rate plant) still gives a full row, the body-rate columns empty
+    w.write_tick(0.04, np.ones(9), out.y_m, out)
+    short = read_controller_log(path)
+    assert len(short) == 11 and np.all(np.isnan(short.x[-1, 9:])) and np.all(short.x[-1, :9] == 1.0)
     # a half-written last row (the process died mid-write) is skipped
     with open(path, "a") as fh:
         fh.write("0.04,1.0,2.0")
-    assert len(read_controller_log(path)) == 10
+    assert len(read_controller_log(path)) == 11
     w.close()
 
 

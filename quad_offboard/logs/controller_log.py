@@ -82,6 +82,12 @@ def _columns(input_names: Sequence[str], diagnostic_keys: Sequence[str]) -> list
     return cols
 
 
+def _fixed(arr: Any, n: int) -> list[float]:
+    """Exactly *n* floats from *arr* (truncated, or padded with NaN), so every row has every column."""
+    v = np.asarray(arr, float).ravel()[:n]
+    return list(v) + [math.nan] * (n - v.size)
+
+
 def _fmt(v: float) -> str:
     v = float(v)
     return "" if math.isnan(v) else f"{v:.10g}"
@@ -132,9 +138,9 @@ class ControllerLogWriter:
         if not self._header_written:
             self._write_header(out)
         timing = timing or {}
-        vals: list[float] = [t, *np.asarray(x_p, float)[:12]]
+        vals: list[float] = [t, *_fixed(x_p, len(STATE_NAMES))]  # a 9-state x_p leaves the rates NaN
         for arr in (out.y, out.y_m, y_d, out.e, out.r, out.u):
-            vals += list(np.asarray(arr, float).ravel()[:4])
+            vals += _fixed(arr, 4)
         vals += [float(out.diagnostics.get(k, math.nan)) for k in self.diagnostic_keys or ()]
         vals += [float(timing.get(k, math.nan)) for k in TIMING_FIELDS]
         self._fh.write(",".join(map(_fmt, vals)) + "\n")
