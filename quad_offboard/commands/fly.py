@@ -31,6 +31,8 @@ def add_flight_arguments(parser: argparse.ArgumentParser, scenario_default: str 
                         "rates: SET_ATTITUDE_TARGET body rates")
     parser.add_argument("--autopilot", choices=("auto", "px4", "ardupilot"), help="dialect (default: detect)")
     parser.add_argument("--rate", type=float, metavar="HZ", help="controller rate (default 250)")
+    parser.add_argument("--heading", choices=("scenario", "current"),
+                        help="operating-point heading: the scenario's heading_deg (default) or the vehicle's")
     parser.add_argument("--lockstep", action="store_true",
                         help="step once per telemetry tick of a lockstep SITL (docs/lockstep.md)")
     parser.add_argument("--duration", type=float, metavar="S",
@@ -54,7 +56,7 @@ def flight_config(args: argparse.Namespace):
     cfg = load_fly_config(args.config)
     overrides: dict[str, Any] = {}
     for flag, key in (("controller", "controller"), ("output", "output"), ("autopilot", "autopilot"),
-                      ("rate", "rate_hz"), ("end", "end_action")):
+                      ("rate", "rate_hz"), ("end", "end_action"), ("heading", "heading")):
         value = getattr(args, flag, None)
         if value is not None:
             overrides[key] = value
