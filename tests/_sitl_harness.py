@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import os
 import re
+import signal
 import socket
 import struct
 import subprocess
@@ -23,6 +24,22 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 REPO = Path(__file__).resolve().parent.parent
 READY_RE = re.compile(r"quad-sitl ready: .*")
 LINK_RE = re.compile(r"(\w+)=127\.0\.0\.1:(\d+)->127\.0\.0\.1:(\d+)")
+
+
+#: SITL processes alive, so that a failed wait can append their state to its message
+RUNNING: list[SitlProcess] = []
+
+
+def _diagnostics() -> str:
+    """SIGUSR1 makes a SITL log its counters; return the tail of every running SITL's log."""
+    out = []
+    for s in RUNNING:
+        if s.alive():
+            s.proc.send_signal(signal.SIGUSR1)
+    time.sleep(0.3)
+    for s in RUNNING:
+        out.append(f"--- SITL {s.ready_line} alive={s.alive()}\n{s.log()[-2500:]}")
+    return "\n".join(out)
 
 
 def free_udp_port() -> int:
@@ -50,7 +67,9 @@ class SitlProcess:
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         self.proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=self.stderr_file,
                                      text=True, env=env)
+        self.ready_line = ""
         self.ready_line = self._wait_ready(ready_timeout)
+        RUNNING.append(self)
         self.ports = {m.group(1): (int(m.group(2)), int(m.group(3)))
                       for m in LINK_RE.finditer(self.ready_line)}
 
@@ -77,6 +96,8 @@ class SitlProcess:
         return self.proc.poll() is None
 
     def stop(self, timeout: float = 5.0) -> int | None:
+        if self in RUNNING:
+            RUNNING.remove(self)
         if self.proc.poll() is None:
             self.proc.terminate()
             try:
@@ -111,7 +132,9 @@ class Client:
         self.conn.close()
 
     def drain(self) -> None:
-        """Discard everything already received (socket backlog)."""
+        """Discard everything already received. Call it before a request whose reply matters: a
+        client that has not read for a while has a full socket buffer (the SITL streams hundreds of
+        messages a second), and the kernel drops the reply."""
         while self.conn.recv_match(blocking=False) is not None:
             pass
 
@@ -123,7 +146,7 @@ class Client:
         while True:
             left = deadline - time.monotonic()
             if left <= 0:
-                raise AssertionError(f"no {want} (condition) within {timeout} s")
+                raise AssertionError(f"no {want} (condition) within {timeout} s\n{_diagnostics()}")
             m = self.conn.recv_match(blocking=True, timeout=min(left, 0.2))
             if m is None:
                 continue
@@ -141,6 +164,7 @@ class Client:
                 target_component: int = 1) -> int:
         """COMMAND_LONG (unused params NaN, as MAVSDK sends them); returns the ACK's result."""
         p = list(params) + [float("nan")] * (7 - len(params))
+        self.drain()
         self.mav.command_long_send(target_system, target_component, command, 0, *p)
         ack = self.recv("COMMAND_ACK", timeout, lambda m: m.command == command)
         assert ack.get_srcComponent() == 1, "ACK must come from component 1"
@@ -153,10 +177,12 @@ class Client:
         return self.command(mavlink.MAV_CMD_DO_SET_MODE, base, main, sub)
 
     def param_set(self, name: str, value: float, timeout: float = 2.0) -> float:
+        self.drain()
         self.mav.param_set_send(1, 1, name.encode(), value, mavlink.MAV_PARAM_TYPE_REAL32)
         return self.recv("PARAM_VALUE", timeout, lambda m: m.param_id == name).param_value
 
     def param_get(self, name: str, timeout: float = 2.0) -> mavlink.MAVLink_message:
+        self.drain()
         self.mav.param_request_read_send(1, 1, name.encode(), -1)
         return self.recv("PARAM_VALUE", timeout, lambda m: m.param_id == name)
 

@@ -112,6 +112,7 @@ def test_sitl_survives_bad_input_and_still_serves_mavsdk():
         rejected = param_int(gcs.param_get("SITL_REJ_CNT"))
         assert rejected >= 2 * len(bad) and rejected % len(bad) == 0, rejected
         assert param_int(gcs.param_get("SITL_BAD_FRAMES")) >= N_GARBAGE * 0.8
+        gcs.drain()
         gcs.conn.mav.send(gcs.mav.set_attitude_target_encode(0, 1, 1, 7, [1, 0, 0, 0], 0, 0, 0, math.nan))
         text = gcs.recv("STATUSTEXT", timeout=3.0, condition=lambda m: "rejected" in m.text)
         assert f"({rejected + 1} so far)" in text.text  # first 50-char chunk of the text

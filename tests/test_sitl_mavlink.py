@@ -112,6 +112,7 @@ def test_unknown_and_foreign_commands(api):
         api.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1, target_component=25, timeout=0.8)
     assert not armed(api.wait_heartbeat())
     # COMMAND_INT is served too (broadcast target component 0)
+    api.drain()
     api.mav.command_int_send(1, 0, M.MAV_FRAME_GLOBAL, M.MAV_CMD_REQUEST_MESSAGE, 0, 0,
                              M.MAVLINK_MSG_ID_HOME_POSITION, math.nan, math.nan, math.nan, 0, 0, math.nan)
     ack = api.recv("COMMAND_ACK", condition=lambda m: m.command == M.MAV_CMD_REQUEST_MESSAGE)
@@ -142,6 +143,7 @@ def test_message_intervals_and_requested_messages(api):
 
 
 def test_parameter_protocol(gcs):
+    gcs.drain()
     gcs.mav.param_request_list_send(1, 1)
     first = gcs.recv("PARAM_VALUE")
     values = {first.param_id: first}
@@ -162,15 +164,18 @@ def test_parameter_protocol(gcs):
     assert gcs.param_set("COM_OF_LOSS_T", 1.0) == pytest.approx(1.0)
     # out of range and read-only values are refused: the unchanged value comes back, with a reason
     assert gcs.param_set("COM_OF_LOSS_T", 1000.0) == pytest.approx(1.0)
+    gcs.drain()
     gcs.mav.param_set_send(1, 1, b"SITL_ROTOR_MAX", 5.0, M.MAV_PARAM_TYPE_REAL32)
     text = gcs.recv("STATUSTEXT", condition=lambda m: "read-only" in m.text)  # sent before the value
     assert "SITL_ROTOR_MAX" in text.text
     assert gcs.recv("PARAM_VALUE", condition=lambda m: m.param_id == "SITL_ROTOR_MAX").param_value == 1100.0
+    gcs.drain()
     gcs.mav.param_request_read_send(1, 1, b"", 0)  # by index
     assert gcs.recv("PARAM_VALUE", condition=lambda m: m.param_index == 0).param_count == first.param_count
 
 
 def test_timesync_ping_ftp_and_missions(api):
+    api.drain()
     api.mav.timesync_send(0, 123456789)
     ts = api.recv("TIMESYNC", condition=lambda m: m.ts1 == 123456789)
     assert ts.tc1 > 0
