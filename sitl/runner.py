@@ -242,7 +242,7 @@ class Sitl:
     def send_due_streams(self) -> None:
         for ls in self.links:
             for msg_id in ls.streams.due(self.time_us):
-                if self.lockstep and msg_id in TICK_BURST:
+                if self.lockstep and ls.bursts and msg_id in TICK_BURST:
                     continue  # lockstep: sent with the tick burst instead
                 if msg_id == M.MAVLINK_MSG_ID_HEARTBEAT:
                     self._hb_wall = time.monotonic()

@@ -277,3 +277,15 @@ def test_ardupilot_guided_position_targets():
                                                     0.0, 0.0, 3.0, 0, 0, 0, 0, 0, 0, 0, 0)
     res = ap.handle_setpoint(mavlink.MAVLink(None).decode(bytearray(below.pack(ENC))))
     assert "below the ground" in res.error
+
+
+def test_a_crash_disarms_is_reported_and_blocks_arming():
+    ap = Autopilot("px4", table(), HomeConfig())
+    step(ap, 0.0)
+    ap.arm()
+    ap.messages.clear()
+    m = meas(0.0, landed=True)
+    ap.observe(1.0, m, True, True, "touchdown at 5.00 m/s vertical")
+    assert not ap.armed and ap.system_status == M.MAV_STATE_CRITICAL and ap.heartbeat_due
+    assert any(sev == M.MAV_SEVERITY_CRITICAL and "touchdown" in text for sev, text in ap.messages)
+    assert ap.arm(force=True).result == M.MAV_RESULT_DENIED
