@@ -115,6 +115,17 @@ def test_thrust_attitude_and_attitude_error():
     assert attitude_error(a, b)[2] == pytest.approx(2 * np.sin((2 * np.pi - 6.2) / 2), rel=1e-9)
 
 
+def test_attitude_error_yaw_weight_gives_tilt_priority():
+    """PX4's reduced attitude: with yaw weight 0 a heading error alone asks for nothing, and a tilt error
+    is corrected about a horizontal axis whatever the heading error."""
+    yawed = Rotation.from_euler("ZYX", [0.5, 0.0, 0.0])
+    np.testing.assert_allclose(attitude_error(Rotation.identity(), yawed, 0.0), 0.0, atol=1e-12)
+    assert attitude_error(Rotation.identity(), yawed, 1.0)[2] == pytest.approx(2 * np.sin(0.25))
+    tilted_and_yawed = Rotation.from_euler("ZYX", [0.5, 0.0, 0.1])
+    e = attitude_error(Rotation.identity(), tilted_and_yawed, 0.0)
+    assert abs(e[2]) < 1e-12 and np.hypot(e[0], e[1]) == pytest.approx(2 * np.sin(0.05), rel=1e-9)
+
+
 @pytest.mark.parametrize("change, fragment", [
     ({"velocty_p": [1, 1, 1]}, "did you mean 'velocity_p'"),
     ({"rate_p": [-1.0, 1.0, 1.0]}, "gains must be >= 0"),

@@ -92,9 +92,28 @@ def thrust_attitude(force_ned: np.ndarray, psi_d: float) -> Rotation:
     return Rotation.from_matrix(np.column_stack([x_b, y_b, z_b]))
 
 
-def attitude_error(att: Rotation, att_d: Rotation) -> np.ndarray:
-    """PX4's attitude error 2 sign(q_e,w) q_e,xyz of q_e = q^-1 q_d (body frame, rad)."""
-    qx, qy, qz, qw = (att.inv() * att_d).as_quat()
+def attitude_error(att: Rotation, att_d: Rotation, yaw_weight: float = 1.0) -> np.ndarray:
+    """PX4's attitude error (``AttitudeControl::update``), body frame, rad.
+
+    The reduced attitude first tilts the body z axis onto the desired one by the shortest arc; the
+    remaining rotation about z (the heading error) is scaled by *yaw_weight* (PX4: yaw gain / roll
+    gain, clamped to [0, 1]) so that a slow heading correction never rotates the roll/pitch
+    correction axes. Then e = 2 sign(q_e,w) q_e,xyz of q_e = q^-1 q_d.
+    """
+    e_z = att.as_matrix()[:, 2]
+    e_z_d = att_d.as_matrix()[:, 2]
+    axis = np.cross(e_z, e_z_d)
+    s, c = np.linalg.norm(axis), float(np.dot(e_z, e_z_d))
+    if s > 1e-12:
+        att_red = Rotation.from_rotvec(axis / s * np.arctan2(s, c)) * att
+    elif c > 0:
+        att_red = att
+    else:  # upside down: any tilt axis will do; use body x
+        att_red = Rotation.from_rotvec(att.as_matrix()[:, 0] * np.pi) * att
+    mix = (att_red.inv() * att_d).as_rotvec()  # a rotation about body z
+    w = float(np.clip(yaw_weight, 0.0, 1.0))
+    target = att_red * Rotation.from_rotvec(mix * w)
+    qx, qy, qz, qw = (att.inv() * target).as_quat()
     return 2.0 * np.sign(qw if qw != 0 else 1.0) * np.array([qx, qy, qz])
 
 
@@ -197,7 +216,10 @@ class PIDController:
         body_z = rot.as_matrix()[:, 2]
         f_z = float(force @ body_z)  # thrust along the current body z (negative: up)
         # attitude P -> body-rate setpoint, plus the heading-rate feed-forward
-        rate_sp = np.asarray(cfg.attitude_p) * attitude_error(rot, att_d)
+        k_att = np.asarray(cfg.attitude_p)
+        yaw_w = k_att[2] / k_att[0] if k_att[0] > 0 else 1.0
+        k_roll = np.array([k_att[0], k_att[1], k_att[0]])  # PX4: yaw enters through the yaw weight
+        rate_sp = k_roll * attitude_error(rot, att_d, yaw_w)
         rate_sp += euler_rates_to_body_rates(att[0], att[1], np.array([0.0, 0.0, psid_d]))
         rmax = np.asarray(cfg.body_rate_max)
         rate_sp = np.clip(rate_sp, -rmax, rmax)
