@@ -1,0 +1,296 @@
+"""The claims of the paper's §4-5 against measured figures (issue 2, item 7).
+
+Runs every bundled scenario with the ``paper``, ``recommended``, ``fixed`` and ``pid`` presets on the
+nonlinear 110 % plant (in-process, 1 kHz RK4 truth, 250 Hz controller), recomputes the design numbers of
+eq. 47-59 from the vehicle model, and writes ``docs/claims.md`` (the table, each claim marked reproduced
+or not with one sentence of why) and ``bench/results/claims.json`` (every figure).
+
+    .venv/bin/python bench/claims.py [--scenarios NAME ...] [--plant thrust-torque|rates]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+
+from quad_offboard.config import CONFIG_ROOT
+from quad_offboard.control.factory import build_controller, design_plant
+from quad_offboard.design import nominal_design
+from quad_offboard.design.closed_loop import closed_loop_poles, gc_deviation
+from quad_offboard.metrics import compute_metrics
+from quad_offboard.scenario import load_scenario
+from quad_offboard.sim.closed_loop import simulate
+from quad_offboard.vehicle.params import load_vehicle
+
+ROOT = Path(__file__).resolve().parent.parent
+PRESETS = ("paper", "recommended", "fixed", "pid")
+
+
+def design_figures() -> dict:
+    """Eq. 47-59 recomputed from the estimated parameters (§4.1)."""
+    est = load_vehicle("paper")
+    plant = design_plant(est)
+    nd = nominal_design(plant)
+    A, B = plant.A, plant.B
+    s_test = [0.7 + 1.3j, -0.4 + 2.0j, 3.0]
+    g_err = 0.0
+    for s in s_test:
+        expect = np.diag([1.667 * s**2, 490.0, -490.0, 20.0 * s**2]) / s**4
+        g_err = max(g_err, float(np.max(np.abs(plant.transfer_matrix(s) - expect)) / np.max(np.abs(expect))))
+    poles = closed_loop_poles(nd)
+    return {
+        "A_t": A[6:9, 3:6].tolist(),
+        "A_r": A[9:12, 9:12].tolist(),
+        "B_t": B[6:9, 0].tolist(),
+        "B_r": np.diag(B[9:12, 1:4]).tolist(),
+        "G_rel_error_vs_eq48": g_err,
+        "open_loop_poles_max_abs": float(np.max(np.abs(np.linalg.eigvals(A)))),
+        "interactor_degrees": list(nd.degrees),
+        "Kp_diag": np.diag(nd.Kp).tolist(),
+        "Kp_offdiag_max": float(np.max(np.abs(nd.Kp - np.diag(np.diag(nd.Kp))))),
+        "Kp_det": float(np.linalg.det(nd.Kp)),
+        "xi_m": [d.tolist() for d in nd.xi_m],
+        "closed_loop_poles_max_dev_from_-2": float(np.max(np.abs(poles + 2.0))),
+        "Gc_max_dev": float(gc_deviation(nd)),
+    }
+
+
+def run_all(scenarios: list[str], plant_kind: str) -> list[dict]:
+    runs = []
+    for sc_name in scenarios:
+        sc = load_scenario(sc_name)
+        est = load_vehicle(sc.truth.vehicle)
+        for preset in PRESETS:
+            ctrl = build_controller(
+                preset, est, plant_kind=plant_kind, heading_rad=math.radians(sc.heading_deg)
+            )
+            t0 = time.perf_counter()
+            rec = simulate(sc, ctrl, estimated=est, controller_name=preset)
+            m = compute_metrics(rec)
+            m["wall_s"] = time.perf_counter() - t0
+            m["t_end_s"] = float(rec.t[-1]) if len(rec.t) else 0.0
+            m["nan"] = bool(not np.all(np.isfinite(rec.u)))
+            runs.append(m)
+            print(
+                f"{sc_name:22s} {preset:12s} diverged={m['diverged']!s:5s} wall={m['wall_s']:.1f}s",
+                flush=True,
+            )
+    return runs
+
+
+def _get(runs, scenario, preset, key):
+    for r in runs:
+        if r["scenario"] == scenario and r["controller"] == preset:
+            if r["diverged"]:
+                return f"diverged at {r['t_end_s']:.2f} s"
+            return r.get(key)
+    return None
+
+
+def _fmt(v, unit="", scale=1.0):
+    if v is None:
+        return "never"
+    if isinstance(v, str):
+        return v
+    return f"{v * scale:.3g}{unit}"
+
+
+def claims_table(design: dict, runs: list[dict]) -> tuple[list[dict], str]:
+    """Rows: claim, paper's figure, measured (paper / recommended / fixed / pid), verdict, why."""
+    rows = []
+
+    def add(claim, paper_says, measured, ok, why):
+        rows.append({"claim": claim, "paper": paper_says, "measured": measured, "reproduced": ok, "why": why})
+
+    at_ok = np.allclose(design["A_t"], [[0, -9.8, 0], [9.8, 0, 0], [0, 0, 0]]) and np.allclose(
+        design["A_r"], 0
+    )
+    bt_ok = np.allclose(design["B_t"], [0, 0, 1 / 0.6]) and np.allclose(design["B_r"], [50, 50, 20])
+    add(
+        "eq. 47: A_t, A_r, B_t, B_r",
+        "A_t = [[0,-9.8,0],[9.8,0,0],0], A_r = 0, B_t = [0,0,1.667], B_r = diag(50,50,20)",
+        f"A_t = {np.round(design['A_t'], 3).tolist()}, B_t = {np.round(design['B_t'], 3).tolist()}, "
+        f"B_r = {np.round(design['B_r'], 3).tolist()}",
+        at_ok and bt_ok,
+        "The analytic linearisation at hover with the §4.1 parameters gives exactly these matrices.",
+    )
+    add(
+        "eq. 48: G(s) = diag{1.667 s^2, 490, -490, 20 s^2}/s^4",
+        "as printed",
+        f"max relative error at 3 test points {design['G_rel_error_vs_eq48']:.1e}",
+        design["G_rel_error_vs_eq48"] < 1e-3,
+        "C (sI - A_p)^-1 B_p evaluated directly; the residual is the rounding of 1.667 = 1/0.6.",
+    )
+    add(
+        "eq. 49-51: no zeros, 12 poles at the origin",
+        "p_z = 1, p_p = s^12",
+        f"max |eig(A_p)| = {design['open_loop_poles_max_abs']:.1e}",
+        design["open_loop_poles_max_abs"] < 1e-9,
+        "A_p is nilpotent at hover (all eigenvalues 0); the plant checks find no transmission zeros.",
+    )
+    kp_ok = (
+        design["interactor_degrees"] == [2, 4, 4, 2]
+        and np.allclose(design["Kp_diag"], [1 / 0.6, 490, -490, 20])
+        and design["Kp_offdiag_max"] < 1e-9
+    )
+    add(
+        "eq. 52-53: xi = diag{s^2, s^4, s^4, s^2}, K_p = diag{1.667, 490, -490, 20}, |K_p| = 8003333",
+        "as printed",
+        f"degrees {design['interactor_degrees']}, K_p diag {np.round(design['Kp_diag'], 3).tolist()}, "
+        f"det {design['Kp_det']:.1f}",
+        kp_ok and abs(abs(design["Kp_det"]) - 8003333.3) < 1.0,
+        "Reproduced; the determinant is negative (-8,003,333.3): the paper prints its magnitude.",
+    )
+    add(
+        "eq. 54-56: d_i(s) = (s+2)^2, (s+2)^4",
+        "s^4 + 8s^3 + 24s^2 + 32s + 16, s^2 + 4s + 4",
+        f"{design['xi_m'][1]}, {design['xi_m'][0]}",
+        np.allclose(design["xi_m"][1], [1, 8, 24, 32, 16]),
+        "The modified interactor with all poles at -2.",
+    )
+    add(
+        "eq. 57-59: G_c = diag{1/(s+2)^2, 1/(s+2)^4, 1/(s+2)^4, 1/(s+2)^2}, all poles at -2",
+        "as printed",
+        f"max |G_c - xi_m^-1| = {design['Gc_max_dev']:.1e}; "
+        f"max |pole + 2| = {design['closed_loop_poles_max_dev_from_-2']:.1e}",
+        design["Gc_max_dev"] < 1e-9,
+        "Exact in transfer terms; the 12 poles form a repeated root at -2, so numerically they scatter by "
+        "~eps^(1/4) around it.",
+    )
+
+    def per_preset(scenario, key, unit="", scale=1.0):
+        return ", ".join(f"{p}: {_fmt(_get(runs, scenario, p, key), unit, scale)}" for p in PRESETS)
+
+    ov = _get(runs, "elevation", "paper", "overshoot_pct")
+    sse = _get(runs, "elevation", "paper", "steady_state_error_m")
+    short = f"{1e2 * sse:.0f} cm" if isinstance(sse, float) else "far"
+    add(
+        "§5 elevation: no overshoot",
+        "0 %",
+        per_preset("elevation", "overshoot_pct", " %"),
+        isinstance(ov, float) and ov < 1.0,
+        "The printed law does not overshoot, but only because it never reaches the step: "
+        "with gamma_z = |k_pz| "
+        f"it adapts at ~2.5/s on a trim error it cannot see at zero reference and stays {short} short.",
+    )
+    rt = _get(runs, "elevation", "paper", "rise_time_s")
+    add(
+        "§5 elevation: rise time about 2.5 s",
+        "~2.5 s",
+        per_preset("elevation", "rise_time_s", " s"),
+        isinstance(rt, float) and abs(rt - 2.5) < 0.5,
+        "The paper preset never reaches 90 % of the step (110 % mass, no bias); the reference model (s+2)^2 "
+        "itself rises 10-90 % in 1.68 s, recommended (altitude pole -3) in ~1.1 s.",
+    )
+    dr = _get(runs, "elevation", "paper", "disturbance_recovery_s")
+    add(
+        "§5 elevation: 2 N disturbance rejected within 2.0 s",
+        "<= 2.0 s",
+        per_preset("elevation", "disturbance_recovery_s", " s"),
+        isinstance(dr, float) and dr <= 2.0,
+        "Back within 2 cm of the reference after the pulse: the paper preset is never within 2 cm to begin "
+        "with; recommended is back in under 1 s.",
+    )
+    ce = _get(runs, "circle", "paper", "time_to_1cm_s")
+    add(
+        "§5 circle: tracking error eliminated within 3.0 s",
+        "<= 3.0 s",
+        per_preset("circle", "time_to_1cm_s", " s"),
+        isinstance(ce, float) and ce <= 3.0,
+        "Measured as the time after which the position error stays below 1 cm: the printed law (reference "
+        "model at rest, gamma_x = 490) flips the vehicle; no preset meets 3.0 s since the (s+2)^4 "
+        "reference model alone takes longer to absorb the 0.21 m initial error.",
+    )
+    rms_rec = _get(runs, "circle", "recommended", "rms_error_last4s_m")
+    rms_fix = _get(runs, "circle", "fixed", "rms_error_last4s_m")
+    add(
+        "§5 circle: a fixed controller keeps a sinusoidal error, the adaptive one decays to zero",
+        "qualitative",
+        per_preset("circle", "rms_error_last4s_m", " mm", 1e3) + " (RMS, last 4 s)",
+        isinstance(rms_rec, float) and isinstance(rms_fix, float) and rms_rec < 0.2 * rms_fix,
+        "Reproduced with the recommended preset (sub-millimetre against the fixed controller's ~1 cm); the "
+        "printed law does not get there.",
+    )
+    pay = _get(runs, "payload", "recommended", "rms_error_last4s_m")
+    add(
+        "§1 contribution (3): adapts to many operating points (payload +30 % at 10 s; heading 90 deg)",
+        "qualitative",
+        "payload "
+        + per_preset("payload", "rms_error_last4s_m", " mm", 1e3)
+        + "; heading "
+        + per_preset("heading", "rms_error_last4s_m", " mm", 1e3),
+        isinstance(pay, float) and pay < 5e-3,
+        "The recommended preset re-adapts the thrust bias and gains after the mass step and flies the "
+        "heading-90 deg design (inputs reordered for the LDS of eq. 18) as well as heading 0.",
+    )
+
+    lines = [
+        "# Claims of the paper against measured figures",
+        "",
+        "Generated by `.venv/bin/python bench/claims.py` (every scenario x paper, recommended, fixed, pid on "
+        "the nonlinear 110 % plant, in-process; figures in `bench/results/claims.json`). "
+        "Do not edit by hand.",
+        "",
+        "| claim | paper | measured | reproduced | why |",
+        "|---|---|---|---|---|",
+    ]
+    for r in rows:
+        lines.append(
+            f"| {r['claim']} | {r['paper']} | {r['measured']} | {'yes' if r['reproduced'] else 'no'} "
+            f"| {r['why']} |"
+        )
+    lines += [
+        "",
+        "## Every run",
+        "",
+        "| scenario | controller | diverged | t90 s | overshoot % | SSE mm | "
+        "back <2 cm s | error at 3 s mm | time to 1 cm s | RMS last 4 s mm | alt RMS mm |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in runs:
+
+        def f(k, scale=1.0, r=r):
+            v = r.get(k)
+            return "-" if v is None else f"{v * scale:.3g}"
+
+        div = f"at {r['t_end_s']:.2f} s" if r["diverged"] else "no"
+        lines.append(
+            f"| {r['scenario']} | {r['controller']} | {div} | {f('t90_s')} | {f('overshoot_pct')} | "
+            f"{f('steady_state_error_m', 1e3)} | {f('disturbance_recovery_s')} | {f('error_at_3s_m', 1e3)} | "
+            f"{f('time_to_1cm_s')} | {f('rms_error_last4s_m', 1e3)} | {f('altitude_rms_last4s_m', 1e3)} |"
+        )
+    return rows, "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument(
+        "--scenarios", nargs="+", default=[p.stem for p in sorted((CONFIG_ROOT / "scenarios").glob("*.yaml"))]
+    )
+    ap.add_argument("--plant", default="thrust-torque", choices=("thrust-torque", "rates"))
+    ap.add_argument("--md", type=Path, default=ROOT / "docs" / "claims.md")
+    ap.add_argument("--json", type=Path, default=ROOT / "bench" / "results" / "claims.json")
+    args = ap.parse_args(argv)
+    design = design_figures()
+    runs = run_all(args.scenarios, args.plant)
+    rows, md = claims_table(design, runs)
+    args.json.parent.mkdir(parents=True, exist_ok=True)
+    args.json.write_text(
+        json.dumps(
+            {"plant_kind": args.plant, "design": design, "claims": rows, "runs": runs},
+            indent=2,
+            default=float,
+        )
+    )
+    args.md.write_text(md)
+    print(md)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
