@@ -178,23 +178,48 @@ class Link:
 
     def send(self, msg: mavlink.MAVLink_message, to: Peer | None = None, now: float | None = None) -> None:
         """Encode *msg* once (one sequence number) and send it to *to* or to every destination."""
+        self.send_batch([msg], to, now)
+
+    def send_batch(self, msgs: list[mavlink.MAVLink_message], to: Peer | None = None,
+                   now: float | None = None) -> None:
+        """Send *msgs* in order, packed several frames per datagram (up to :data:`MAX_DATAGRAM`
+        bytes, as PX4 fills its UDP packets), each frame encoded once with its own sequence number."""
         dests = [(to.addr, to.mavlink2)] if to is not None else self.destinations(now)
-        if not dests:
+        if not dests or not msgs:
             return
-        buf_v2 = msg.pack(self.mav)
-        buf_v1 = None
+        frames_v2: list[bytes] = []
+        frames_v1: list[bytes | None] = []
+        need_v1 = any(not v2 for _, v2 in dests)
+        for msg in msgs:
+            frames_v2.append(msg.pack(self.mav))
+            if need_v1:
+                frames_v1.append(msg.pack(self.mav, force_mavlink1=True) if msg.get_msgId() <= 255 else None)
+            self.mav.seq = (self.mav.seq + 1) % 256
         for addr, v2 in dests:
-            if v2:
-                buf = buf_v2
-            else:
-                if msg.get_msgId() > 255:
-                    continue
-                if buf_v1 is None:
-                    buf_v1 = msg.pack(self.mav, force_mavlink1=True)
-                buf = buf_v1
-            try:
-                self.sock.sendto(buf, addr)
-                self.stats.tx_messages += 1
-            except OSError:
-                self.stats.tx_errors += 1
-        self.mav.seq = (self.mav.seq + 1) % 256
+            frames = frames_v2 if v2 else [f for f in frames_v1 if f is not None]
+            for datagram, count in _datagrams(frames):
+                try:
+                    self.sock.sendto(datagram, addr)
+                    self.stats.tx_messages += count
+                except OSError:
+                    self.stats.tx_errors += 1
+
+
+#: Largest UDP payload the SITL sends (frames are never split; a longer frame goes alone).
+MAX_DATAGRAM = 1200
+
+
+def _datagrams(frames: list[bytes]) -> list[tuple[bytes, int]]:
+    """Group whole frames into datagrams of at most :data:`MAX_DATAGRAM` bytes."""
+    out: list[tuple[bytes, int]] = []
+    cur: list[bytes] = []
+    size = 0
+    for f in frames:
+        if cur and size + len(f) > MAX_DATAGRAM:
+            out.append((b"".join(cur), len(cur)))
+            cur, size = [], 0
+        cur.append(f)
+        size += len(f)
+    if cur:
+        out.append((b"".join(cur), len(cur)))
+    return out

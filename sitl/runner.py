@@ -239,23 +239,32 @@ class Sitl:
         builder = BUILDERS.get(msg_id)
         return None if builder is None else builder(link.mav, self.snapshot())
 
-    def send_due_streams(self) -> None:
+    def _due(self, ls: LinkState) -> list[mavlink.MAVLink_message]:
+        out = []
+        for msg_id in ls.streams.due(self.time_us):
+            if self.lockstep and ls.bursts and msg_id in TICK_BURST:
+                continue  # lockstep: sent with the tick burst instead
+            if msg_id == M.MAVLINK_MSG_ID_HEARTBEAT:
+                self._hb_wall = time.monotonic()
+            msg = self.build(ls.link, msg_id)
+            if msg is not None:
+                out.append(msg)
+        return out
+
+    def send_due_streams(self, with_burst: bool = False) -> None:
+        """The streams due at the current simulated time, one batch per link (packed into few
+        datagrams); with *with_burst*, the lockstep tick burst follows on the links that get it."""
         for ls in self.links:
-            for msg_id in ls.streams.due(self.time_us):
-                if self.lockstep and ls.bursts and msg_id in TICK_BURST:
-                    continue  # lockstep: sent with the tick burst instead
-                if msg_id == M.MAVLINK_MSG_ID_HEARTBEAT:
-                    self._hb_wall = time.monotonic()
-                msg = self.build(ls.link, msg_id)
-                if msg is not None:
-                    ls.link.send(msg)
+            msgs = self._due(ls)
+            if with_burst and ls.bursts:
+                msgs += [self.build(ls.link, msg_id) for msg_id in TICK_BURST]
+            ls.link.send_batch(msgs)
 
     def send_burst(self, links: list[LinkState] | None = None) -> None:
         """Lockstep tick burst (docs/lockstep.md): ATTITUDE, ATTITUDE_QUATERNION, ODOMETRY and
         LOCAL_POSITION_NED last."""
         for ls in links if links is not None else self.links:
-            for msg_id in TICK_BURST:
-                ls.link.send(self.build(ls.link, msg_id))
+            ls.link.send_batch([self.build(ls.link, msg_id) for msg_id in TICK_BURST])
 
     def send_heartbeat(self) -> None:
         self._snap = None
@@ -475,8 +484,7 @@ class Sitl:
                     other.bursts = other is ls
             self.advance()
             st.advances += 1
-            self.send_due_streams()
-            self.send_burst([s for s in self.links if s.bursts])
+            self.send_due_streams(with_burst=True)
             st.keepalive_due = time.monotonic() + self.cfg.lockstep.keepalive_s
 
     def _stale(self) -> None:
@@ -534,8 +542,7 @@ class Sitl:
         st = self.ls
         end_us = None if duration_s is None else int(round(duration_s * 1e6))
         self.send_heartbeat()
-        self.send_due_streams()
-        self.send_burst()
+        self.send_due_streams(with_burst=True)
         st.keepalive_due = time.monotonic() + self.cfg.lockstep.keepalive_s
         while self.running:
             if end_us is not None and self.time_us >= end_us:
