@@ -6,12 +6,16 @@ jitter against its absolute deadlines, the telemetry-to-setpoint latency (teleme
 setpoint handed to the socket), the compute time per tick and the TIMESYNC link latency, and writes
 ``bench/results/bench_fly.json``.
 
+``--agreement S1 S2 ...``: lockstep ``fly`` (SITL with ideal motors) against ``simulate`` on each
+scenario -> ``bench/results/bench_fly_agreement.json``.
+
 ``--rates-circle``: the paper's circle in lockstep with ``--output rates`` (the MRAC designed on the
 rate plant, flown through the SITL's PX4-like rate loop) for each preset of ``--presets``; RMS
 position error over the last 4 s -> ``bench/results/bench_fly_rates_circle.json``.
 
     .venv/bin/python bench/bench_fly.py [--duration 20] [--rate 250] [--scenario circle] [--controller P]
     .venv/bin/python bench/bench_fly.py --rates-circle [--presets recommended fixed]
+    .venv/bin/python bench/bench_fly.py --agreement elevation circle heading payload [--controller P]
     quad-offboard bench [same flags]
 """
 
@@ -116,6 +120,60 @@ def rates_circle(args: argparse.Namespace) -> int:
     return 0 if all(r["exit_code"] == 0 for r in rows.values()) else 1
 
 
+def simulate_metrics(scenario: str, controller: str, plant_kind: str = "thrust-torque",
+                     rate_hz: float = 250.0) -> dict:
+    """``simulate`` of *scenario* with *controller* (the in-process reference of the agreement check)."""
+    import math
+
+    from quad_offboard.control.factory import build_controller
+    from quad_offboard.metrics import compute_metrics
+    from quad_offboard.scenario import load_scenario
+    from quad_offboard.sim.closed_loop import simulate
+    from quad_offboard.vehicle.params import load_vehicle
+
+    sc = load_scenario(scenario)
+    est = load_vehicle(sc.truth.vehicle)
+    ctrl = build_controller(controller, est, plant_kind=plant_kind, heading_rad=math.radians(sc.heading_deg),
+                            rate_hz=rate_hz)
+    return compute_metrics(simulate(sc, ctrl, estimated=est))
+
+
+def agreement(args: argparse.Namespace) -> int:
+    """Lockstep ``fly`` on the SITL (ideal motors, like simulate's truth) against ``simulate``."""
+    work = Path(tempfile.mkdtemp(prefix="bench-fly-agree-"))
+    ideal = work / "sitl-ideal-motors.yaml"
+    ideal.write_text("physics:\n  motor_tau_s: 0.0\n")
+    rows: dict[str, dict] = {}
+    worst = worst_any = 0.0
+    for scenario in args.agreement:
+        code, doc, wall = fly_once(scenario, work / scenario, True, ["--controller", args.controller], 600,
+                                   sitl_extra=("--config", str(ideal)))
+        sim = simulate_metrics(scenario, args.controller)
+        print(f"  {scenario} ({args.controller}), fly --lockstep exit {code}, {wall:.1f} s wall")
+        rows[scenario] = {"exit_code": code, "metrics": {}}
+        for key, ref in sim.items():
+            if not isinstance(ref, float):
+                continue
+            got = doc.get(key)
+            rel = None if got is None or ref == 0 else (got - ref) / abs(ref)
+            rows[scenario]["metrics"][key] = {"simulate": ref, "fly": got, "rel_diff": rel}
+            if rel is not None:
+                worst_any = max(worst_any, abs(rel))
+                if abs(got - ref) > 2e-4:
+                    worst = max(worst, abs(rel))
+            print(f"    {key:<24} simulate {ref:<12.6g} fly {got if got is None else f'{got:<12.6g}'} "
+                  f"{'' if rel is None else f'{100 * rel:+.4f} %'}")
+    out = RESULTS / "bench_fly_agreement.json"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps({"benchmark": "fly --lockstep vs simulate", "controller": args.controller,
+                               "worst_rel_diff": worst_any, "worst_rel_diff_beyond_0.2mm": worst,
+                               "results": rows,
+                               "machine": machine()}, indent=2) + "\n")
+    print(f"  worst relative difference {100 * worst_any:.4f} % (where above 0.2 mm: {100 * worst:.4f} %); "
+          f"written {out}")
+    return 0 if worst <= 0.05 and all(r["exit_code"] == 0 for r in rows.values()) else 1
+
+
 def add_arguments(ap: argparse.ArgumentParser) -> None:
     """The benchmark's flags (shared by ``bench/bench_fly.py`` and ``quad-offboard bench``)."""
     ap.add_argument("--duration", type=float, default=20.0)
@@ -125,8 +183,12 @@ def add_arguments(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--output", default="thrust-torque", choices=("thrust-torque", "rates"))
     ap.add_argument("--rates-circle", action="store_true", help="the rates-output comparison instead")
     ap.add_argument("--presets", nargs="+", default=["recommended", "fixed"])
+    ap.add_argument("--agreement", nargs="+", metavar="SCENARIO",
+                    help="fly these scenarios in lockstep and compare the metrics with simulate")
 
 
 def run(args: argparse.Namespace) -> int:
     """Run the benchmark selected by *args*."""
+    if args.agreement:
+        return agreement(args)
     return rates_circle(args) if args.rates_circle else realtime(args)
