@@ -60,6 +60,32 @@ def design_figures() -> dict:
     }
 
 
+def reference_model_rise_time(pole: float) -> float:
+    """10-90 % rise time of the unit step response of 1/(s - pole)^2 (the altitude reference model)."""
+    import scipy.signal
+
+    t = np.arange(0.0, 10.0, 1e-4)
+    _, y = scipy.signal.step(([pole**2], np.poly([pole, pole])), T=t)
+    return float(t[np.argmax(y >= 0.9)] - t[np.argmax(y >= 0.1)])
+
+
+def reference_model_time_to(level_m: float, scenario: str = "circle", pole: float = -2.0) -> float:
+    """When the free response of the x/y reference model (s - pole)^4, started at rest at the scenario's
+    initial position error, falls below *level_m* for good (what ANY controller tracking y_m needs)."""
+    import scipy.linalg
+
+    from quad_offboard.control.filters import companion_realisation, monic_power
+
+    sc = load_scenario(scenario)
+    e0 = float(np.linalg.norm(sc.initial_state.as_state()[:2] - sc.trajectory().position(0.0)[:2]))
+    A, _ = companion_realisation(monic_power(pole, 4))
+    t = np.arange(0.0, 20.0, 0.004)
+    w0 = np.array([e0, 0.0, 0.0, 0.0])
+    err = np.array([abs((scipy.linalg.expm(A * tk) @ w0)[0]) for tk in t])
+    above = np.nonzero(err >= level_m)[0]
+    return float(t[above[-1] + 1]) if above.size else 0.0
+
+
 def run_all(scenarios: list[str], plant_kind: str) -> list[dict]:
     runs = []
     for sc_name in scenarios:
@@ -179,13 +205,15 @@ def claims_table(design: dict, runs: list[dict]) -> tuple[list[dict], str]:
         f"it adapts at ~2.5/s on a trim error it cannot see at zero reference and stays {short} short.",
     )
     rt = _get(runs, "elevation", "paper", "rise_time_s")
+    rm_rise = reference_model_rise_time(-2.0)
     add(
         "§5 elevation: rise time about 2.5 s",
         "~2.5 s",
         per_preset("elevation", "rise_time_s", " s"),
         isinstance(rt, float) and abs(rt - 2.5) < 0.5,
         "The paper preset never reaches 90 % of the step (110 % mass, no bias); the reference model (s+2)^2 "
-        "itself rises 10-90 % in 1.68 s, recommended (altitude pole -3) in ~1.1 s.",
+        f"itself rises 10-90 % in {rm_rise:.2f} s, so 'about 2.5 s' is not what poles at -2 give either "
+        f"(recommended uses -3 for altitude: {reference_model_rise_time(-3.0):.2f} s).",
     )
     dr = _get(runs, "elevation", "paper", "disturbance_recovery_s")
     add(
@@ -197,14 +225,16 @@ def claims_table(design: dict, runs: list[dict]) -> tuple[list[dict], str]:
         "with; recommended is back in under 1 s.",
     )
     ce = _get(runs, "circle", "paper", "time_to_1cm_s")
+    t_ref = reference_model_time_to(0.01)
     add(
         "§5 circle: tracking error eliminated within 3.0 s",
         "<= 3.0 s",
         per_preset("circle", "time_to_1cm_s", " s"),
         isinstance(ce, float) and ce <= 3.0,
         "Measured as the time after which the position error stays below 1 cm: the printed law (reference "
-        "model at rest, gamma_x = 490) flips the vehicle; no preset meets 3.0 s since the (s+2)^4 "
-        "reference model alone takes longer to absorb the 0.21 m initial error.",
+        "model at rest, gamma_x = 490) flips the vehicle; no preset can meet 3.0 s against y_d, since the "
+        f"(s+2)^4 reference model alone, started at the initial error, needs {t_ref:.2f} s "
+        "to come within 1 cm.",
     )
     rms_rec = _get(runs, "circle", "recommended", "rms_error_last4s_m")
     rms_fix = _get(runs, "circle", "fixed", "rms_error_last4s_m")

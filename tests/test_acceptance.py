@@ -66,3 +66,11 @@ def test_paper_never_produces_nan(scenario):
         assert np.all(np.isfinite(series)), name
     if not m["diverged"]:
         assert rec.t[-1] == pytest.approx(load_scenario(scenario).duration_s, abs=0.01)
+
+
+def test_recommended_heading_90_no_false_alarm():
+    """Another operating point (A_t changes, inputs reordered for the LDS): same accuracy, no alarm."""
+    rec, m = run("heading", "recommended")
+    assert not m["diverged"]
+    assert m["rms_error_last4s_m"] <= 1e-3 and m["altitude_rms_last4s_m"] <= 1e-3
+    assert np.max(rec.diagnostics["alarm"]) == 0.0

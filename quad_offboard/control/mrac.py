@@ -59,8 +59,8 @@ class RobustConfig:
     * ``theta_bound_rel``: projection of every adapted Theta entry onto
       Theta_0 +- theta_bound_rel * (|Theta_0| of the entry, or the column's largest |Theta_0| where
       Theta_0 is zero); ``bias_bound`` (one per input, in input units) bounds the bias row;
-    * ``psi_min_rel``: projection keeping sign(d_i) Psi_ii >= psi_min_rel |Psi_0,ii| (Psi keeps the
-      sign eq. 18 gives D, so K above stays a contraction).
+    * ``psi_min_rel``: projection keeping sign(d_i) (Psi P)_ii >= psi_min_rel |(Psi_0 P)_ii| (Psi keeps
+      the sign eq. 18 gives D, so K above stays a contraction).
     """
 
     sigma: float = 0.0
@@ -488,14 +488,15 @@ class MRACController:
             self._hit_bound |= bool(np.any(clipped != self.theta[-1]))
             self.theta[-1] = clipped
         if rb.psi_min_rel is not None:
-            sign = np.sign(np.diag(self.psi0))
-            floor = rb.psi_min_rel * np.abs(np.diag(self.psi0))
-            dg = np.diag(self.psi) * sign
-            low = dg < floor
+            # the entries of Psi that carry the sign of D: (Psi P)_ii = (D S)_ii, S_ii > 0
+            cols = np.argmax(self.factors.perm, axis=0)
+            rows = np.arange(self.m)
+            sign = np.sign(np.diag(self.factors.D))
+            floor = rb.psi_min_rel * np.abs(self.psi0[rows, cols])
+            low = self.psi[rows, cols] * sign < floor
             if np.any(low):
                 self._hit_bound = True
-                idx = np.where(low)[0]
-                self.psi[idx, idx] = sign[idx] * floor[idx]
+                self.psi[rows[low], cols[low]] = sign[low] * floor[low]
 
 
 def integral_of_decay(A: np.ndarray, h: float, terms: int = 14) -> np.ndarray:
