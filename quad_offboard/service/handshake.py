@@ -129,9 +129,12 @@ async def hand_back(session, flavour: Flavour, action: HandBack, confirm_timeout
     try:
         await asyncio.wait_for(set_mode(session, mode, flavour, confirm_timeout), confirm_timeout + 2.5)
         return True
-    except (HandshakeError, TimeoutError) as exc:
-        log.error("hand-back to %s not confirmed: %s", mode.name, exc or "no ACK")
-    if action == "land":  # the explicit NAV_LAND command, as a second way down
+    except TimeoutError as exc:  # no ACK at all: the autopilot is not listening, a second command won't help
+        log.error("hand-back to %s not confirmed: %s", mode.name, exc or "no COMMAND_ACK")
+        return False
+    except HandshakeError as exc:
+        log.error("hand-back to %s not confirmed: %s", mode.name, exc)
+    if action == "land":  # refused or not shown: the explicit NAV_LAND command, as a second way down
         try:
             result = await session.command_long(mavlink.MAV_CMD_NAV_LAND, 0, 0, 0, float("nan"),
                                                 float("nan"), float("nan"), float("nan"))
