@@ -92,6 +92,12 @@ def test_ardupilot_flavour_guided_nogps_timeout_and_land():
         c = Client(sitl.offboard_remote)
         hb = c.wait_heartbeat()
         assert hb.autopilot == M.MAV_AUTOPILOT_ARDUPILOTMEGA and hb.custom_mode == 5  # LOITER
+        c.drain()
+        a0, t0 = c.recv("ATTITUDE").time_boot_ms, time.monotonic()
+        time.sleep(1.0)
+        c.drain()
+        a1, t1 = c.recv("ATTITUDE").time_boot_ms, time.monotonic()
+        assert 1.7 < (a1 - a0) / 1000.0 / (t1 - t0) < 2.3  # --speed 2: simulated time runs twice as fast
         assert c.command(M.MAV_CMD_DO_SET_MODE, 1, 20) == M.MAV_RESULT_ACCEPTED
         assert c.wait_heartbeat(lambda m: m.custom_mode == 20, timeout=0.5)
         stream(c, HOVER * 0.5, seconds=0.3)
