@@ -411,7 +411,13 @@ class FlightRunner:
                             self._start_control(sample, clock.k if clock else None)
                         self._control_tick(sample, clock.k if clock else None, woke)
                     elif phase == "takeoff":
-                        self._send_position_target(sample)
+                        trig = check_state(np.asarray(sample.x_p, float), self.origin, self.cfg.safety,
+                                           in_scenario=False)
+                        if trig is not None and trig.action != "warn":
+                            self.request_stop(trig, EXIT_FAILSAFE)
+                            self._send(self.safe_sp, sample)
+                        else:
+                            self._send_position_target(sample)
                     elif phase == "stream":
                         self._send(self.safe_sp, sample)
                 except Exception as exc:  # a bug in a controller must not leave the vehicle unattended
