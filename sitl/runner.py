@@ -151,6 +151,7 @@ class Sitl:
         self._status_id = 0
         self._wall_start = time.monotonic()
         self._hb_wall = -math.inf
+        self._tick_wall = self._wall_start
         self._observe()
 
     # --- lifecycle ------------------------------------------------------------------------------------------
@@ -363,7 +364,8 @@ class Sitl:
         """Simulated time for TIMESYNC: the tick time in lockstep, the running clock in real time."""
         if self.lockstep:
             return self.time_us * 1000
-        return int(max(self.time_us / 1e6, (time.monotonic() - self._wall_start) * self.cfg.speed) * 1e9)
+        since_tick = min(max(time.monotonic() - self._tick_wall, 0.0) * self.cfg.speed, self.period_us / 1e6)
+        return self.time_us * 1000 + int(since_tick * 1e9)
 
     def _param_value(self, link: Link, name: str) -> mavlink.MAVLink_message:
         p = self.params
@@ -530,6 +532,7 @@ class Sitl:
                     late = 0.0
                 self.pacing.record(late)
                 self.advance()
+                self._tick_wall = time.monotonic()
                 self.send_due_streams()
                 k += 1
                 if end_us is not None and self.time_us >= end_us:
