@@ -24,6 +24,8 @@ from quad_offboard.config import ConfigError
 
 #: At most this many datagrams are read per :meth:`Link.read` call, so a flood cannot starve the sim.
 MAX_DATAGRAMS_PER_READ = 256
+#: At most this many peers per link are remembered (and sent telemetry).
+MAX_PEERS = 32
 
 
 def parse_hostport(text: str, where: str, allow_non_loopback: bool = False) -> tuple[str, int]:
@@ -135,6 +137,8 @@ class Link:
             if peer is None:
                 if not self.allow_non_loopback and not ipaddress.IPv4Address(addr[0]).is_loopback:
                     continue
+                if len(self.peers) >= MAX_PEERS:  # a flood from many ports: forget the stalest peer
+                    del self.peers[min(self.peers, key=lambda a: self.peers[a].last_heard)]
                 parser = mavlink.MAVLink(None)
                 parser.robust_parsing = True
                 peer = self.peers[addr] = Peer(addr=addr, last_heard=now, parser=parser)
@@ -173,7 +177,8 @@ class Link:
         dests: list[tuple[tuple[str, int], bool]] = []
         if self.remote is not None and self.remote not in self.peers:
             dests.append((self.remote, True))
-        dests.extend((a, p.mavlink2 or p.messages == 0) for a, p in self.peers.items())
+        # only peers that have sent a valid MAVLink message get telemetry (garbage earns nothing)
+        dests.extend((a, p.mavlink2) for a, p in self.peers.items() if p.messages > 0)
         return dests
 
     def send(self, msg: mavlink.MAVLink_message, to: Peer | None = None, now: float | None = None) -> None:

@@ -5,7 +5,9 @@ errors. (The same behaviour over real sockets is in the other test_sitl_mavlink*
 from __future__ import annotations
 
 import math
+import socket
 import struct
+import time
 
 import numpy as np
 import pytest
@@ -16,7 +18,7 @@ from quad_offboard.vehicle.params import load_vehicle
 from sitl.autopilot import Autopilot, px4_custom_mode
 from sitl.cli import _parse_params, build_parser, resolve_config
 from sitl.config import LinkConfig, SitlConfig, load_sitl_config
-from sitl.endpoint import parse_hostport
+from sitl.endpoint import MAX_PEERS, Link, parse_hostport
 from sitl.params import ParamTable, ardupilot_specs, px4_specs
 from sitl.setpoints import ActuatorSetpoint, AttitudeSetpoint, IdleSetpoint, LandSetpoint, RatesSetpoint
 from sitl.streams import StreamScheduler
@@ -289,3 +291,28 @@ def test_a_crash_disarms_is_reported_and_blocks_arming():
     assert not ap.armed and ap.system_status == M.MAV_STATE_CRITICAL and ap.heartbeat_due
     assert any(sev == M.MAV_SEVERITY_CRITICAL and "touchdown" in text for sev, text in ap.messages)
     assert ap.arm(force=True).result == M.MAV_RESULT_DENIED
+
+
+def test_link_sends_only_to_mavlink_peers_and_caps_their_number():
+    link = Link("t", "127.0.0.1:0", "", 1, 1)
+    socks = []
+    try:
+        junk = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        junk.bind(("127.0.0.1", 0))
+        socks.append(junk)
+        junk.sendto(b"\x00garbage", ("127.0.0.1", link.port))
+        for _ in range(MAX_PEERS + 3):
+            s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            s.bind(("127.0.0.1", 0))
+            socks.append(s)
+            s.sendto(ENC.heartbeat_encode(6, 8, 0, 0, 0).pack(ENC), ("127.0.0.1", link.port))
+        time.sleep(0.1)
+        got = link.read()
+        assert len(got) == MAX_PEERS + 3 and link.stats.bad_frames == 1
+        dests = [a for a, _v2 in link.destinations()]
+        assert len(link.peers) == MAX_PEERS and junk.getsockname() not in dests
+        assert all(v2 for _a, v2 in link.destinations())
+    finally:
+        link.close()
+        for s in socks:
+            s.close()
