@@ -90,29 +90,32 @@ def plot_step(records: Mapping[str, FlightRecord], path: str | Path) -> Path:
 
 
 def plot_path(records: Mapping[str, FlightRecord], path: str | Path) -> Path:
-    """Fig. 3 style: north/east positions, the ground track and the four inputs."""
+    """Fig. 3 style: north/east positions (and altitude), the ground track and the four inputs."""
     adapt = _has_adaptation(records)
-    rows = 4 if adapt else 3
-    fig = plt.figure(figsize=(11, 3.0 * rows + 1))
+    rows = 5 if adapt else 4
+    fig = plt.figure(figsize=(11, 2.8 * rows + 1))
     gs = fig.add_gridspec(rows, 4)
-    ax_n, ax_e = fig.add_subplot(gs[0, 0:2]), fig.add_subplot(gs[1, 0:2])
-    ax_xy = fig.add_subplot(gs[0:2, 2:4])
-    ax_u = [fig.add_subplot(gs[2, j]) for j in range(4)]
+    ax_n, ax_e, ax_a = (fig.add_subplot(gs[i, 0:2]) for i in range(3))
+    ax_xy = fig.add_subplot(gs[0:3, 2:4])
+    ax_u = [fig.add_subplot(gs[3, j]) for j in range(4)]
     first = next(iter(records.values()))
     ax_n.plot(first.t, first.y_d[:, 2], "k-", lw=0.9, label="desired")
     ax_e.plot(first.t, first.y_d[:, 1], "k-", lw=0.9, label="desired")
+    ax_a.plot(first.t, -first.y_d[:, 0], "k-", lw=0.9, label="desired")
     ax_xy.plot(first.y_d[:, 1], first.y_d[:, 2], "k-", lw=0.9, label="desired")
     names = first.input_names
     for k, (lbl, rec) in enumerate(records.items()):
         st = _style(k)
         ax_n.plot(rec.t, rec.x[:, 0], label=lbl, **st)
         ax_e.plot(rec.t, rec.x[:, 1], label=lbl, **st)
+        ax_a.plot(rec.t, -rec.x[:, 2], label=lbl, **st)
         ax_xy.plot(rec.x[:, 1], rec.x[:, 0], label=lbl, **st)
         for j, ax in enumerate(ax_u):
             ax.plot(rec.t, rec.u[:, j], label=lbl, **st)
     ax_n.set_ylabel("north x (m)")
     ax_e.set_ylabel("east y (m)")
-    ax_e.set_xlabel("time (s)")
+    ax_a.set_ylabel("altitude -z (m)")
+    ax_a.set_xlabel("time (s)")
     ax_n.set_title(_title(records, "positions and inputs (cf. paper Fig. 3)"), loc="left")
     ax_xy.set_xlabel("east y (m)")
     ax_xy.set_ylabel("north x (m)")
@@ -121,13 +124,22 @@ def plot_path(records: Mapping[str, FlightRecord], path: str | Path) -> Path:
         name = names[j] if j < len(names) else f"u{j}"
         ax.set_title(f"{name} ({INPUT_UNITS.get(name, '')})", fontsize=9)
         ax.set_xlabel("time (s)")
-    for ax in (ax_n, ax_e, ax_xy, *ax_u):
+        _no_noise_scale(ax)
+    for ax in (ax_n, ax_e, ax_a, ax_xy, *ax_u):
         ax.grid(True, alpha=0.3)
-    for ax in (ax_n, ax_e, ax_xy):
+    for ax in (ax_n, ax_e, ax_a, ax_xy):
         ax.legend(fontsize=8)
     if adapt:
-        _adaptation_row([fig.add_subplot(gs[3, 0:2]), fig.add_subplot(gs[3, 2:4])], records)
+        _adaptation_row([fig.add_subplot(gs[4, 0:2]), fig.add_subplot(gs[4, 2:4])], records)
     return _save(fig, path)
+
+
+def _no_noise_scale(ax) -> None:
+    """A channel that is constant up to rounding is drawn on a readable scale, not magnified noise."""
+    lo, hi = ax.get_ylim()
+    if hi - lo < 1e-9 * max(1.0, abs(lo), abs(hi)) + 1e-12 or hi - lo < 1e-9:
+        mid = 0.5 * (lo + hi)
+        ax.set_ylim(mid - 1e-3, mid + 1e-3)
 
 
 def plot_records(records: Mapping[str, FlightRecord], path: str | Path, kind: str | None = None) -> Path:
