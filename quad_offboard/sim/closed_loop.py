@@ -10,7 +10,8 @@ thrust scaled by the motor efficiencies -> :func:`motor_map` back to [F_z, M_x, 
 net rotor speed Omega_r of the gyroscopic term from the same rotor speeds. For the rate plant the
 commanded body rates pass through the PX4-like :class:`quad_offboard.sim.rate_loop.RateLoop` first.
 
-A run that goes non-finite, leaves a 100 m box or tilts beyond 80 deg stops with ``diverged`` set.
+A run that goes non-finite, leaves a 100 m box or tilts beyond 80 deg stops with ``diverged`` set
+(checked at the end of every controller period).
 """
 
 from __future__ import annotations
@@ -160,9 +161,7 @@ def simulate(scenario: Scenario, controller: Controller, *, estimated: VehiclePa
                 return dynamics(s, u_act, p_true, omega_r, force, torque)
 
             x = rk4_step(f, x, dt)
-            reason = divergence(x)
-            if reason is not None:
-                break
+        reason = divergence(x)  # once per tick: a non-finite state stays non-finite
         if reason is not None:
             break
 
