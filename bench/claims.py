@@ -3,7 +3,8 @@
 Runs every bundled scenario with the ``paper``, ``recommended``, ``fixed`` and ``pid`` presets on the
 nonlinear 110 % plant (in-process, 1 kHz RK4 truth, 250 Hz controller), recomputes the design numbers of
 eq. 47-59 from the vehicle model, and writes ``docs/claims.md`` (the table, each claim marked reproduced
-or not with one sentence of why) and ``bench/results/claims.json`` (every figure).
+or not with one sentence of why), ``bench/results/claims.json`` (every figure) and the figures
+``bench/results/claims_elevation.png`` / ``claims_circle.png`` (like the paper's Fig. 2 and 3).
 
     .venv/bin/python bench/claims.py [--scenarios NAME ...] [--plant thrust-torque|rates]
 """
@@ -86,6 +87,10 @@ def reference_model_time_to(level_m: float, scenario: str = "circle", pole: floa
     return float(t[above[-1] + 1]) if above.size else 0.0
 
 
+TRACES: dict[tuple[str, str], dict] = {}
+PLOTTED = ("elevation", "circle")
+
+
 def run_all(scenarios: list[str], plant_kind: str) -> list[dict]:
     runs = []
     for sc_name in scenarios:
@@ -102,6 +107,9 @@ def run_all(scenarios: list[str], plant_kind: str) -> list[dict]:
             m["t_end_s"] = float(rec.t[-1]) if len(rec.t) else 0.0
             m["nan"] = bool(not np.all(np.isfinite(rec.u)))
             runs.append(m)
+            if sc_name in PLOTTED:
+                TRACES[(sc_name, preset)] = {"t": rec.t, "y": rec.y, "y_d": rec.y_d, "u": rec.u,
+                                              "diverged": bool(m["diverged"])}
             print(
                 f"{sc_name:22s} {preset:12s} diverged={m['diverged']!s:5s} wall={m['wall_s']:.1f}s",
                 flush=True,
@@ -297,6 +305,60 @@ def claims_table(design: dict, runs: list[dict]) -> tuple[list[dict], str]:
     return rows, "\n".join(lines) + "\n"
 
 
+def _label(preset: str, tr: dict) -> str:
+    return f"{preset} (diverged at {tr['t'][-1]:.2f} s)" if tr.get("diverged") else preset
+
+
+def plot_traces(out_dir: Path) -> list[Path]:
+    """Figures like the paper's Fig. 2 (altitude and F_z) and Fig. 3 (north/east), every preset on the
+    same axes."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    paths = []
+    if any(k[0] == "elevation" for k in TRACES):
+        fig, (a1, a2) = plt.subplots(2, 1, figsize=(7, 5), sharex=True)
+        for (sc, preset), tr in TRACES.items():
+            if sc != "elevation":
+                continue
+            a1.plot(tr["t"], -tr["y"][:, 0], label=_label(preset, tr))
+            a2.plot(tr["t"], tr["u"][:, 0], label=preset)
+        tr = max((v for k, v in TRACES.items() if k[0] == "elevation"), key=lambda v: len(v["t"]))
+        a1.plot(tr["t"], -tr["y_d"][:, 0], "k--", lw=1, label="desired")
+        a1.set_ylabel("altitude -z (m)")
+        a2.set_ylabel("F_z (N)")
+        a2.set_xlabel("t (s)")
+        a1.legend(fontsize=7)
+        a1.set_title("elevation (110 % plant): 1 m climb at 1 s, 2 N pulse at 6 s")
+        fig.tight_layout()
+        paths.append(out_dir / "claims_elevation.png")
+        fig.savefig(paths[-1], dpi=110)
+        plt.close(fig)
+    if any(k[0] == "circle" for k in TRACES):
+        fig, (a1, a2) = plt.subplots(2, 1, figsize=(7, 5), sharex=True)
+        for (sc, preset), tr in TRACES.items():
+            if sc != "circle":
+                continue
+            err = np.linalg.norm(tr["y"][:, 1:3] - tr["y_d"][:, 1:3], axis=1)
+            a1.plot(tr["t"], tr["y"][:, 2], label=_label(preset, tr))
+            a2.semilogy(tr["t"], np.maximum(err, 1e-6), label=preset)
+        tr = max((v for k, v in TRACES.items() if k[0] == "circle"), key=lambda v: len(v["t"]))
+        a1.plot(tr["t"], tr["y_d"][:, 2], "k--", lw=1, label="desired")
+        a1.set_ylabel("north x (m)")
+        a1.set_ylim(-1.0, 1.0)
+        a2.set_ylabel("position error (m)")
+        a2.set_xlabel("t (s)")
+        a1.legend(fontsize=7)
+        a1.set_title("circle (110 % plant): 0.5 m radius, 4 s per lap")
+        fig.tight_layout()
+        paths.append(out_dir / "claims_circle.png")
+        fig.savefig(paths[-1], dpi=110)
+        plt.close(fig)
+    return paths
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument(
@@ -318,6 +380,7 @@ def main(argv: list[str] | None = None) -> int:
         )
     )
     args.md.write_text(md)
+    plot_traces(args.json.parent)
     print(md)
     return 0
 
