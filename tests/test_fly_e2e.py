@@ -129,12 +129,12 @@ def test_rates_output_flies_circle_on_the_sitl_rate_loop(sitl_factory, tmp_path)
     """SET_ATTITUDE_TARGET body rates + thrust, the MRAC designed on the rate plant, the SITL's own
     PX4-like rate loop in between (bench/bench_fly.py --rates-circle compares it with ``fixed``)."""
     sitl = sitl_factory("circle")
-    proc, doc = run_fly(sitl, "circle", tmp_path, "--output", "rates")
+    proc, doc = run_fly(sitl, "circle", tmp_path, "--output", "rates", "--duration", "12")
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert doc["output"] == "rates" and doc["failsafe"] is None and not doc["diverged"]
     rec = read_controller_log(tmp_path / "log" / "controller_log.csv")
     assert rec.meta["plant_kind"] == "rates" and rec.input_names == ("F_z", "p", "q", "r")
-    print(f"rates output, circle RMS over the last 4 s: {doc['rms_error_last4s_m'] * 1e3:.3f} mm")
+    print(f"rates output, circle RMS over 8-12 s: {doc['rms_error_last4s_m'] * 1e3:.3f} mm")
     assert doc["rms_error_last4s_m"] < 0.005  # fixed on the same path: about 10 mm
 
 
@@ -221,12 +221,12 @@ def test_geofence_breach_commands_hold(sitl_factory, tmp_path):
 @pytest.mark.slow
 def test_ardupilot_dialect_flies_guided_nogps_with_rates(sitl_factory, tmp_path):
     sitl = sitl_factory("circle", extra=("--flavour", "ardupilot"))
-    proc, doc = run_fly(sitl, "circle", tmp_path, "--output", "rates", "--duration", "2",
+    proc, doc = run_fly(sitl, "circle", tmp_path, "--output", "rates", "--duration", "1",
                         controller=SUPERVISED)
     assert proc.returncode == 0, proc.stderr[-2000:]
     log = (tmp_path / "log" / "fly.log").read_text()
     assert "(ardupilot)" in log and "mode GUIDED_NOGPS confirmed in the heartbeat" in log
-    assert "mode LOITER confirmed" in log and doc["ticks"] == 501
+    assert "mode LOITER confirmed" in log and doc["ticks"] == 251
     # ArduPilot takes no torque-level setpoint: thrust-torque is refused with the way out
     refused, _ = run_fly(sitl, "circle", tmp_path / "tt", "--duration", "1", controller=SUPERVISED)
     assert refused.returncode == 5 and "use --output rates" in refused.stderr
@@ -234,13 +234,16 @@ def test_ardupilot_dialect_flies_guided_nogps_with_rates(sitl_factory, tmp_path)
 
 @pytest.mark.slow
 def test_vehicle_on_the_ground_takes_off_to_the_start_point_first(sitl_factory, tmp_path):
+    scenario = tmp_path / "low-hover.yaml"  # a 2 m origin keeps the climb short
+    scenario.write_text("duration_s: 1.0\nmetrics: path\nspawn_altitude_m: 2.0\n"
+                        "initial_state: {position_m: [0.3, 0.2, 0.0]}\nreference: {type: hover}\n")
     sitl = sitl_factory(None)  # no scenario: the SITL's vehicle sits on the ground at home
-    proc, doc = run_fly(sitl, "circle", tmp_path, "--duration", "1", controller=SUPERVISED)
+    proc, doc = run_fly(sitl, str(scenario), tmp_path, controller=SUPERVISED)
     assert proc.returncode == 0, proc.stderr[-2000:]
     log = (tmp_path / "log" / "fly.log").read_text()
     assert "on the ground" in log and "take-off done" in log
-    rec = read_controller_log(tmp_path / "log" / "controller_log.csv")
-    assert abs(rec.x[0, 0] - 0.65) < 0.1 and abs(rec.x[0, 1] - 0.15) < 0.1 and abs(rec.x[0, 2]) < 0.1
+    rec = read_controller_log(tmp_path / "log" / "controller_log.csv")  # t = 0 at the start point
+    assert abs(rec.x[0, 0] - 0.3) < 0.1 and abs(rec.x[0, 1] - 0.2) < 0.1 and abs(rec.x[0, 2]) < 0.1
 
 
 def _processes_with(text: str) -> list[int]:

@@ -7,6 +7,7 @@ t_k out, the SITL advances by one period). Each tick it does what the current *p
 
 * ``stream``  - the safe hover setpoint (before OFFBOARD, and while handing back);
 * ``takeoff`` - a position setpoint to the scenario's start point (vehicle started on the ground, PX4);
+* ``hold-position`` - a position setpoint where the vehicle is (a stop during the take-off);
 * ``control`` - the controller: x_scenario = x_local - origin, ``controller.step(t, x, ref)``,
   supervisor checks, setpoint out, one controller-log row;
 * ``paused``  - nothing (lockstep handshake: the SITL's time stands still while the commands go);
@@ -69,7 +70,7 @@ EXIT_HANDSHAKE = 5
 EXIT_SIGINT = 130
 EXIT_SIGTERM = 143
 
-Phase = Literal["stream", "takeoff", "control", "paused", "idle"]
+Phase = Literal["stream", "takeoff", "hold-position", "control", "paused", "idle"]
 POSITION_SOURCES = ("LOCAL_POSITION_NED", "ODOMETRY")
 ATTITUDE_SOURCES = ("ATTITUDE", "ATTITUDE_QUATERNION", "ODOMETRY")
 #: SET_POSITION_TARGET_LOCAL_NED type_mask: position + yaw (velocity, acceleration, yaw rate ignored).
@@ -273,7 +274,12 @@ class FlightRunner:
         self.stop_reason = trig
         self.stop_code = code
         self.failsafe_time_unix = time.time()
-        if self.phase in ("control", "takeoff"):
+        if self.phase == "takeoff":  # flying on position setpoints: hold this position meanwhile
+            x = self.telemetry.x_p
+            if x is not None and np.all(np.isfinite(x[0:3])):
+                self.takeoff_target = np.array(x[0:3], float)
+            self.phase = "hold-position"
+        elif self.phase == "control":
             self.phase = "stream"
         self.note(logging.ERROR if code not in (EXIT_OK,) else logging.WARNING,
                   "stop: %s", trig.describe())
@@ -410,14 +416,14 @@ class FlightRunner:
                         if self.k0 is None and self.t0_usec is None:
                             self._start_control(sample, clock.k if clock else None)
                         self._control_tick(sample, clock.k if clock else None, woke)
+                    elif phase == "hold-position":
+                        self._send_position_target(sample)
                     elif phase == "takeoff":
                         trig = check_state(np.asarray(sample.x_p, float), self.origin, self.cfg.safety,
                                            in_scenario=False)
                         if trig is not None and trig.action != "warn":
                             self.request_stop(trig, EXIT_FAILSAFE)
-                            self._send(self.safe_sp, sample)
-                        else:
-                            self._send_position_target(sample)
+                        self._send_position_target(sample)
                     elif phase == "stream":
                         self._send(self.safe_sp, sample)
                 except Exception as exc:  # a bug in a controller must not leave the vehicle unattended
@@ -536,6 +542,11 @@ class FlightRunner:
                 raise FlightAbort(EXIT_LINK_LOST, "the autopilot sends no LOCAL_POSITION_NED/ODOMETRY + "
                                   "ATTITUDE: a local position estimate is needed to fly offboard")
             await asyncio.sleep(0.02)
+        start = np.concatenate([self.takeoff_target, np.zeros(9)])
+        bad = check_state(start, self.origin, cfg.safety, in_scenario=True)
+        if bad is not None and bad.kind in ("geofence", "altitude"):
+            raise FlightAbort(EXIT_CONFIG, f"the scenario starts outside the safety limits ({bad.cause}): "
+                              "widen the geofence/altitude window in the --config file")
         x = self.telemetry.x_p
         if cfg.heading == "current":
             self.heading_rad = float(x[5])
