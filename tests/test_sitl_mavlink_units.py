@@ -7,7 +7,10 @@ from __future__ import annotations
 import math
 import socket
 import struct
+import subprocess
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -316,3 +319,14 @@ def test_link_sends_only_to_mavlink_peers_and_caps_their_number():
         link.close()
         for s in socks:
             s.close()
+
+
+def test_quad_sitl_console_script_runs_for_a_simulated_duration():
+    exe = Path(sys.executable).parent / "quad-sitl"
+    if not exe.exists():
+        pytest.skip("quad-sitl console script not installed in this environment")
+    out = subprocess.run([str(exe), "--offboard-port", "0", "--no-gcs", "--offboard-remote", "9",
+                          "--speed", "10", "--duration", "0.5"], capture_output=True, text=True, timeout=30)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.startswith("quad-sitl ready: flavour=px4 sysid=1 realtime speed=10")
+    assert "sim 0.500 s" in out.stderr  # the summary line on exit
