@@ -220,3 +220,38 @@ def test_projection_bounds_raise_the_alarm(tmp_path):
     assert any(alarms)
     dev = np.abs(ctrl.theta - ctrl.theta0)
     assert np.all(dev <= 0.001 * ctrl._theta_scale + 1e-15)
+
+
+def _variant(tmp_path, name: str, **overrides) -> object:
+    import yaml
+
+    from quad_offboard.config import CONFIG_ROOT, load_yaml
+
+    data = load_yaml(CONFIG_ROOT / "controllers" / "recommended.yaml")
+    data.update(overrides)
+    p = tmp_path / f"{name}.yaml"
+    p.write_text(yaml.safe_dump(data))
+    return build_controller(p, EST)
+
+
+def test_bias_entry_removes_the_trim_residual_at_zero_reference(tmp_path):
+    """The trim -m_hat g leaves 0.59 N at 110 % mass; at zero reference only the bias entry can absorb it."""
+    truth = design_plant(TRUE)
+    hover = build_trajectory({"type": "hover", "position_m": [0.0, 0.0, 0.0]})
+    _, E_bias, _ = fly_linear(_variant(tmp_path, "bias"), truth, hover, 8.0, with_trim_error=True)
+    no_bias = _variant(tmp_path, "nobias", bias=False)
+    _, E_none, _ = fly_linear(no_bias, truth, hover, 8.0, with_trim_error=True)
+    assert np.max(np.abs(E_bias[-250:, 0])) < 1e-3
+    assert np.min(np.abs(E_none[-250:, 0])) > 1e-2
+
+
+def test_reference_model_started_at_the_plant(tmp_path):
+    """reference_model_init: plant -> y_m(0) = y(0) and e(0) = 0; at rest -> e(0) is the initial offset."""
+    x0 = np.zeros(12)
+    x0[:2] = [0.65, 0.15]
+    traj = build_trajectory({"type": "circle", "radius_m": 0.5, "period_s": 4.0})
+    for init, e0 in (("plant", 0.0), ("rest", 0.65)):
+        c = _variant(tmp_path, init, reference_model_init=init)
+        c.reset(0.0, x0)
+        out = c.step(0.0, x0, traj.sample(0.0))
+        assert out.e[2] == pytest.approx(e0, abs=1e-12)
