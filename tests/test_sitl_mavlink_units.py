@@ -330,3 +330,48 @@ def test_quad_sitl_console_script_runs_for_a_simulated_duration():
     assert out.returncode == 0, out.stderr
     assert out.stdout.startswith("quad-sitl ready: flavour=px4 sysid=1 realtime speed=10")
     assert "sim 0.500 s" in out.stderr  # the summary line on exit
+
+
+def test_lockstep_bursts_go_to_the_controllers_link_and_the_gcs_keeps_its_streams():
+    from sitl.runner import Sitl
+
+    cfg = load_sitl_config("default")
+    clients = {name: socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for name in cfg.links}
+    for s in clients.values():
+        s.bind(("127.0.0.1", 0))
+        s.settimeout(0.5)
+    links = {name: LinkConfig("127.0.0.1:0", f"127.0.0.1:{clients[name].getsockname()[1]}", dict(lc.streams))
+             for name, lc in cfg.links.items()}
+    sim = Sitl(cfg.replace(links=links), VEH, lockstep=True)
+    parser = {name: mavlink.MAVLink(None) for name in clients}
+
+    def received(name: str) -> list:
+        out = []
+        clients[name].setblocking(False)
+        while True:
+            try:
+                out += parser[name].parse_buffer(clients[name].recv(65535)) or []
+            except BlockingIOError:
+                return out
+
+    try:
+        sim.send_heartbeat()
+        sim.send_due_streams(with_burst=True)
+        api_port = sim.links[0].link.port
+        for k in range(30):
+            clients["offboard"].sendto(ENC.set_attitude_target_encode(
+                k * 4, 1, 1, 7, [1, 0, 0, 0], 0, 0, 0, 0.0).pack(ENC), ("127.0.0.1", api_port))
+            time.sleep(0.002)
+            sim.poll(0.2)
+        assert sim.time_us == 30 * 4000 and sim.ls.advances == 30
+        api = [m.get_type() for m in received("offboard")]
+        gcs = [m.get_type() for m in received("gcs")]
+        assert api.count("LOCAL_POSITION_NED") == 31 and api.count("ODOMETRY") == 31  # a burst per tick
+        # the GCS link got the start-up burst (no controller yet), then only its own streams
+        assert gcs.count("ODOMETRY") == 1
+        assert 2 <= gcs.count("ATTITUDE") <= 4  # burst + 20 Hz of simulated time over 0.12 s
+        assert 2 <= gcs.count("LOCAL_POSITION_NED") <= 3  # burst + 10 Hz
+    finally:
+        sim.close()
+        for s in clients.values():
+            s.close()
