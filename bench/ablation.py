@@ -141,7 +141,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--scenarios", nargs="+", default=list(SCENARIOS))
     ap.add_argument("--variants", nargs="+", default=list(VARIANTS))
     ap.add_argument("--out", type=Path, default=RESULTS / "ablation.json")
+    ap.add_argument("--render-only", action="store_true", help="rewrite the markdown from the existing JSON")
     args = ap.parse_args(argv)
+    if args.render_only:
+        data = json.loads(args.out.read_text())
+        md = markdown_table(data["runs"], args.scenarios, args.variants, data["adaptation_rates"])
+        args.out.with_suffix(".md").write_text(md)
+        print(md)
+        return 0
     est = load_vehicle("paper")
     runs = []
     with tempfile.TemporaryDirectory() as tmp:
@@ -181,6 +188,11 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
+def _md(text: str) -> str:
+    """Escape table separators inside a markdown cell."""
+    return text.replace("|", "\\|")
+
+
 def markdown_table(runs: list[dict], scenarios: list[str], variants: list[str], rates: dict) -> str:
     """One row per variant: the headline figure of each scenario (diverged runs say when)."""
     by = {(r["variant"], r["scenario"]): r for r in runs}
@@ -218,7 +230,7 @@ def markdown_table(runs: list[dict], scenarios: list[str], variants: list[str], 
                     val = 1e3 * val
                 parts.append(fmt(val))
             cells.append(" / ".join(parts))
-        lines.append(f"| {v} | " + " | ".join(cells) + f" | {why} |")
+        lines.append(f"| {_md(v)} | " + " | ".join(cells) + f" | {_md(why)} |")
     lines.append("")
     lines.append(
         "Effective adaptation rate per channel (1/s; z, y, x, psi), explicit-Euler bound 2/h = "

@@ -278,10 +278,8 @@ def claims_table(design: dict, runs: list[dict]) -> tuple[list[dict], str]:
         "|---|---|---|---|---|",
     ]
     for r in rows:
-        lines.append(
-            f"| {r['claim']} | {r['paper']} | {r['measured']} | {'yes' if r['reproduced'] else 'no'} "
-            f"| {r['why']} |"
-        )
+        cells = [r["claim"], r["paper"], r["measured"], "yes" if r["reproduced"] else "no", r["why"]]
+        lines.append("| " + " | ".join(c.replace("|", "\\|") for c in cells) + " |")
     lines += [
         "",
         "## Every run",
@@ -367,7 +365,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--plant", default="thrust-torque", choices=("thrust-torque", "rates"))
     ap.add_argument("--md", type=Path, default=ROOT / "docs" / "claims.md")
     ap.add_argument("--json", type=Path, default=ROOT / "bench" / "results" / "claims.json")
+    ap.add_argument("--render-only", action="store_true",
+                    help="rewrite the markdown from the existing JSON (no simulation, no figures)")
     args = ap.parse_args(argv)
+    if args.render_only:
+        data = json.loads(args.json.read_text())
+        args.md.write_text(claims_table(data["design"], data["runs"])[1])
+        return 0
     design = design_figures()
     runs = run_all(args.scenarios, args.plant)
     rows, md = claims_table(design, runs)
