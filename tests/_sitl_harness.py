@@ -3,6 +3,7 @@ and talk to it with a real pymavlink client. Every wait is bounded; the process 
 
 from __future__ import annotations
 
+import ctypes
 import os
 import re
 import signal
@@ -42,6 +43,15 @@ def _diagnostics() -> str:
     return "\n".join(out)
 
 
+def _die_with_parent() -> None:
+    """Linux: the SITL gets SIGTERM if the test process dies without tearing down (no orphans
+    left spinning on a shared machine). Elsewhere a no-op."""
+    try:
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+
+
 def free_udp_port() -> int:
     """A currently free UDP port on 127.0.0.1 (bind to port 0, read it, close)."""
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
@@ -66,7 +76,8 @@ class SitlProcess:
         self.stderr_file = tempfile.NamedTemporaryFile("w+", prefix="sitl-", suffix=".log", delete=False)
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         self.proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=self.stderr_file,
-                                     text=True, env=env)
+                                     stdin=subprocess.DEVNULL, text=True, env=env,
+                                     preexec_fn=_die_with_parent)
         self.ready_line = ""
         self.ready_line = self._wait_ready(ready_timeout)
         RUNNING.append(self)
