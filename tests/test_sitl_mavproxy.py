@@ -14,7 +14,7 @@ import time
 from pathlib import Path
 
 import pytest
-from _sitl_harness import SitlProcess
+from _sitl_harness import SitlProcess, _die_with_parent
 
 #: mavproxy.py of the environment running the tests (the venv's bin/), else from PATH
 MAVPROXY = str(Path(sys.executable).parent / "mavproxy.py")
@@ -27,7 +27,7 @@ class MavProxy:
         self.proc = subprocess.Popen([MAVPROXY, f"--master=udpin:127.0.0.1:{port}", "--no-state",
                                       "--cmd", "set requireexit False"],
                                      stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                                     text=True, cwd=cwd)
+                                     text=True, cwd=cwd, preexec_fn=_die_with_parent)
         self.lines: list[str] = []
         self._lock = threading.Lock()
         threading.Thread(target=self._read, daemon=True).start()
