@@ -65,3 +65,16 @@ def test_help_lists_the_flags(cmd, capsys):
     text = capsys.readouterr().out
     for flag in ("--scenario", "--output", "--lockstep", "--headless", "--log", "--json", "--rate"):
         assert flag in text
+
+
+def test_nobody_listening_on_tcp_exits_4(tmp_path, capsys):
+    import socket
+
+    with socket.socket() as s:  # a free TCP port with nobody listening on it
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    cfg = tmp_path / "quick.yaml"
+    cfg.write_text("connect_timeout_s: 0.5\n")
+    assert main(["fly", "--connect", f"tcp://127.0.0.1:{port}", "--scenario", "circle", "--config", str(cfg),
+                 "--headless"]) == 4
+    assert f"cannot open tcp://127.0.0.1:{port}" in capsys.readouterr().err

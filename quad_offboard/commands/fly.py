@@ -100,10 +100,14 @@ def build_request(args: argparse.Namespace, url: str):
 
 def execute(req, json_path: str | None) -> int:
     """Fly *req*, print the figures, write the JSON; returns the exit code."""
-    from quad_offboard.service.app import run_flight
-    from quad_offboard.service.runner import result_json, write_json
+    from quad_offboard.service.app import LinkOpenError, run_flight
+    from quad_offboard.service.runner import EXIT_LINK_LOST, result_json, write_json
 
-    result = run_flight(req)
+    try:
+        result = run_flight(req)
+    except LinkOpenError as exc:
+        print(f"quad-offboard fly: {exc}", file=sys.stderr, flush=True)
+        return EXIT_LINK_LOST
     print_summary(result, sys.stdout if json_path != "-" else sys.stderr)
     if json_path:
         write_json(json_path, result_json(result, req))

@@ -9,6 +9,7 @@ import logging
 import sys
 from pathlib import Path
 
+from quad_offboard.config import ConfigError
 from quad_offboard.link import MavlinkConnection
 from quad_offboard.link.session import AutopilotSession
 from quad_offboard.link.telemetry import TelemetryState
@@ -21,6 +22,10 @@ from quad_offboard.service.runner import (
 )
 
 log = logging.getLogger("quad_offboard.service")
+
+
+class LinkOpenError(ConnectionError):
+    """The link could not be opened (exit code 4, like a lost link)."""
 
 
 class _FlushingFileHandler(logging.FileHandler):
@@ -65,11 +70,12 @@ async def fly_async(req: FlyRequest, controller_factory=None) -> FlightResult:
     tlog = req.log_dir / "flight.tlog" if req.log_dir else None
     try:
         conn_cm = MavlinkConnection.open(req.url, source_system=req.source_system, source_component=191,
-                                         tlog_path=tlog)
+                                         tlog_path=tlog, connect_timeout=req.cfg.connect_timeout_s)
         conn = await conn_cm.__aenter__()
-    except (OSError, ValueError) as exc:
-        from quad_offboard.config import ConfigError
+    except ValueError as exc:  # a bad URL or baud rate
         raise ConfigError(f"cannot open {req.url}: {exc}") from exc
+    except OSError as exc:  # nobody listening, no such device, port in use
+        raise LinkOpenError(f"cannot open {req.url}: {exc}") from exc
     try:
         async with AutopilotSession(conn) as session:
             telemetry = TelemetryState(session)
