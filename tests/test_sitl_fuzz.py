@@ -91,10 +91,11 @@ def test_sitl_survives_bad_input_and_still_serves_mavsdk():
                                                           1, 21196, 0, 0, 0, 0, 0).pack(enc)), target)
             # invalid setpoints: all rejected and counted, none is proof of life
             bad = bad_setpoints(enc)
-            t_end = time.monotonic() + 0.6
+            t_end, n_bad_sent = time.monotonic() + 0.6, 0
             while time.monotonic() < t_end:
                 for m in bad:
                     sock.sendto(bytes(m.pack(enc)), target)
+                    n_bad_sent += 1
                 time.sleep(0.05)
             # flood: as many heartbeats and random datagrams as we can send for FLOOD_S
             hb = bytes(frames(enc)[0])
@@ -110,7 +111,8 @@ def test_sitl_survives_bad_input_and_still_serves_mavsdk():
         hb = gcs.wait_heartbeat()
         assert not armed(hb), "a command for another target armed the vehicle"
         rejected = param_int(gcs.param_get("SITL_REJ_CNT"))
-        assert rejected >= 2 * len(bad) and rejected % len(bad) == 0, rejected
+        # UDP may drop datagrams when the socket buffer overflows, so count bounds, not an exact figure
+        assert 2 * len(bad) <= rejected <= n_bad_sent, (rejected, n_bad_sent)
         assert param_int(gcs.param_get("SITL_BAD_FRAMES")) >= N_GARBAGE * 0.8
         gcs.drain()
         gcs.conn.mav.send(gcs.mav.set_attitude_target_encode(0, 1, 1, 7, [1, 0, 0, 0], 0, 0, 0, math.nan))
