@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from quad_offboard.vehicle.dynamics import body_rates_to_euler_rates, euler_rates_to_body_rates
+from quad_offboard.vehicle.dynamics import euler_rates_to_body_rates
 from quad_offboard.vehicle.params import VehicleParams
 
 
@@ -70,7 +70,7 @@ class RateLoop:
         p = self.params
         tmax = np.asarray(g.torque_limit_fraction) * np.array([p.roll_torque_max_nm, p.pitch_torque_max_nm,
                                                                p.yaw_torque_max_nm])
-        # eq. 5 applies M / J to the Euler-angle accelerations: map the body angular acceleration
-        # alpha = W eta'' (+ the small W' eta' term) back through W^-1 so that body rates decouple at tilt
-        eta_dd = body_rates_to_euler_rates(x_p[3], x_p[4], alpha)
-        return np.clip(J @ eta_dd + np.cross(omega, J @ omega), -tmax, tmax)
+        # Like PX4: torque = J alpha + omega x J omega in the body frame. (Eq. 5 applies M / J to the
+        # Euler-angle accelerations; mapping alpha through W^-1 instead would decouple the body rates
+        # when tilted but spends the small yaw authority on it and measurably degrades hover.)
+        return np.clip(J @ alpha + np.cross(omega, J @ omega), -tmax, tmax)
