@@ -170,6 +170,7 @@ def main(argv: list[str] | None = None) -> int:
                     why=why,
                     wall_s=wall,
                     t_end_s=float(rec.t[-1]) if len(rec.t) else 0.0,
+                    diverged_at_s=rec.summary.get("diverged_at_s"),
                     alarm=bool(np.nanmax(rec.diagnostics["alarm"])) if "alarm" in rec.diagnostics else False,
                 )
                 runs.append(m)
@@ -221,7 +222,7 @@ def markdown_table(runs: list[dict], scenarios: list[str], variants: list[str], 
                 continue
             why = r["why"]
             if r["diverged"]:
-                cells.append(f"diverged at {r['t_end_s']:.2f} s")
+                cells.append(f"diverged at {r['diverged_at_s']:.2f} s (finite to {r['t_end_s']:.0f} s)")
                 continue
             parts = []
             for k in head.get(s, ("", ()))[1]:

@@ -105,11 +105,13 @@ def run_all(scenarios: list[str], plant_kind: str) -> list[dict]:
             m = compute_metrics(rec)
             m["wall_s"] = time.perf_counter() - t0
             m["t_end_s"] = float(rec.t[-1]) if len(rec.t) else 0.0
+            m["diverged_at_s"] = rec.summary.get("diverged_at_s")
             m["nan"] = bool(not np.all(np.isfinite(rec.u)))
             runs.append(m)
             if sc_name in PLOTTED:
                 TRACES[(sc_name, preset)] = {"t": rec.t, "y": rec.y, "y_d": rec.y_d, "u": rec.u,
-                                              "diverged": bool(m["diverged"])}
+                                              "diverged": bool(m["diverged"]),
+                                              "diverged_at_s": m["diverged_at_s"]}
             print(
                 f"{sc_name:22s} {preset:12s} diverged={m['diverged']!s:5s} wall={m['wall_s']:.1f}s",
                 flush=True,
@@ -121,7 +123,7 @@ def _get(runs, scenario, preset, key):
     for r in runs:
         if r["scenario"] == scenario and r["controller"] == preset:
             if r["diverged"]:
-                return f"diverged at {r['t_end_s']:.2f} s"
+                return f"diverged at {r['diverged_at_s']:.2f} s"
             return r.get(key)
     return None
 
@@ -208,9 +210,12 @@ def claims_table(design: dict, runs: list[dict]) -> tuple[list[dict], str]:
         "0 %",
         per_preset("elevation", "overshoot_pct", " %"),
         isinstance(ov, float) and ov < 1.0,
-        "The printed law does not overshoot, but only because it never reaches the step: "
-        "with gamma_z = |k_pz| "
-        f"it adapts at ~2.5/s on a trim error it cannot see at zero reference and stays {short} short.",
+        ("The printed law does not overshoot, but only because it never reaches the step: "
+         "with gamma_z = |k_pz| "
+         f"it adapts at ~2.5/s on a trim error it cannot see at zero reference and stays {short} short.")
+        if _get(runs, "elevation", "paper", "t90_s") is None else
+        (f"No preset overshoots; the printed law reaches 90 % of the step and keeps a {short} "
+         "steady-state error (no bias entry for the trim residual of the 110 % mass)."),
     )
     rt = _get(runs, "elevation", "paper", "rise_time_s")
     rm_rise = reference_model_rise_time(-2.0)
@@ -219,7 +224,9 @@ def claims_table(design: dict, runs: list[dict]) -> tuple[list[dict], str]:
         "~2.5 s",
         per_preset("elevation", "rise_time_s", " s"),
         isinstance(rt, float) and abs(rt - 2.5) < 0.5,
-        "The paper preset never reaches 90 % of the step (110 % mass, no bias); the reference model (s+2)^2 "
+        ("The paper preset never reaches 90 % of the step (110 % mass, no bias)" if rt is None else
+         f"The paper preset rises in {rt:.2f} s only because its 110 % mass sags the response")
+        + "; the reference model (s+2)^2 "
         f"itself rises 10-90 % in {rm_rise:.2f} s, so 'about 2.5 s' is not what poles at -2 give either "
         f"(recommended uses -3 for altitude: {reference_model_rise_time(-3.0):.2f} s).",
     )
@@ -229,8 +236,11 @@ def claims_table(design: dict, runs: list[dict]) -> tuple[list[dict], str]:
         "<= 2.0 s",
         per_preset("elevation", "disturbance_recovery_s", " s"),
         isinstance(dr, float) and dr <= 2.0,
-        "Back within 2 cm of the reference after the pulse: the paper preset is never within 2 cm to begin "
-        "with; recommended is back in under 1 s.",
+        "Back within 2 cm of the reference after the pulse: "
+        + ("the paper preset is never within 2 cm to begin with" if dr is None else
+           f"the paper preset takes {dr:.2f} s")
+        + "; recommended is back in "
+        + _fmt(_get(runs, "elevation", "recommended", "disturbance_recovery_s"), " s") + ".",
     )
     ce = _get(runs, "circle", "paper", "time_to_1cm_s")
     t_ref = reference_model_time_to(0.01)
@@ -240,7 +250,10 @@ def claims_table(design: dict, runs: list[dict]) -> tuple[list[dict], str]:
         per_preset("circle", "time_to_1cm_s", " s"),
         isinstance(ce, float) and ce <= 3.0,
         "Measured as the time after which the position error stays below 1 cm: the printed law (reference "
-        "model at rest, gamma_x = 490) flips the vehicle; no preset can meet 3.0 s against y_d, since the "
+        "model at rest, gamma_x = 490) "
+        + (f"flips the vehicle (tilt > 80 deg at {ce[len('diverged at '):]}, flown on to the end without NaN)"
+           if isinstance(ce, str) else f"stays above 1 cm ({_fmt(ce, ' s')})")
+        + "; no preset can meet 3.0 s against y_d, since the "
         f"(s+2)^4 reference model alone, started at the initial error, needs {t_ref:.2f} s "
         "to come within 1 cm.",
     )
@@ -294,7 +307,8 @@ def claims_table(design: dict, runs: list[dict]) -> tuple[list[dict], str]:
             v = r.get(k)
             return "-" if v is None else f"{v * scale:.3g}"
 
-        div = f"at {r['t_end_s']:.2f} s" if r["diverged"] else "no"
+        div = (f"at {r['diverged_at_s']:.2f} s (flown to {r['t_end_s']:.0f} s, "
+               f"{'NaN' if r['nan'] else 'finite'})" if r["diverged"] else "no")
         lines.append(
             f"| {r['scenario']} | {r['controller']} | {div} | {f('t90_s')} | {f('overshoot_pct')} | "
             f"{f('steady_state_error_m', 1e3)} | {f('disturbance_recovery_s')} | {f('error_at_3s_m', 1e3)} | "
@@ -304,7 +318,7 @@ def claims_table(design: dict, runs: list[dict]) -> tuple[list[dict], str]:
 
 
 def _label(preset: str, tr: dict) -> str:
-    return f"{preset} (diverged at {tr['t'][-1]:.2f} s)" if tr.get("diverged") else preset
+    return f"{preset} (diverged at {tr['diverged_at_s']:.2f} s)" if tr.get("diverged") else preset
 
 
 def plot_traces(out_dir: Path) -> list[Path]:

@@ -173,5 +173,6 @@ def compute_metrics(record: FlightRecord, spec: MetricSpec | None = None) -> dic
         res.update(path_metrics(record.t, pos, pos_d))
     if diverged:
         res["divergence"] = record.summary.get("divergence")
+        res["diverged_at_s"] = record.summary.get("diverged_at_s")
         res["t_end_s"] = float(record.t[-1]) if len(record) else 0.0
     return res

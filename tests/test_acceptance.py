@@ -57,15 +57,18 @@ def test_recommended_circle_beats_fixed():
 
 @pytest.mark.parametrize("scenario", SCENARIOS)
 def test_paper_never_produces_nan(scenario):
-    """The printed law stays numerically finite on every scenario; where it flies the vehicle out of
-    the envelope the simulator reports ``diverged`` (docs/claims.md says where and when)."""
+    """The printed law runs every scenario to the end and stays numerically finite; where it flies the
+    vehicle out of the envelope the simulator reports ``diverged`` and when, and flies on
+    (docs/claims.md says where and how badly)."""
     rec, m = run(scenario, "paper")
     assert len(rec.t) > 0
     assert np.all(np.isfinite(rec.u)) and np.all(np.isfinite(rec.y_m)) and np.all(np.isfinite(rec.e))
     for name, series in rec.diagnostics.items():
         assert np.all(np.isfinite(series)), name
-    if not m["diverged"]:
-        assert rec.t[-1] == pytest.approx(load_scenario(scenario).duration_s, abs=0.01)
+    assert np.all(np.isfinite(rec.x))
+    assert rec.t[-1] == pytest.approx(load_scenario(scenario).duration_s, abs=0.01)
+    if m["diverged"]:
+        assert 0.0 <= m["diverged_at_s"] < rec.t[-1]
 
 
 def test_recommended_heading_90_no_false_alarm():

@@ -128,10 +128,13 @@ def test_motor_efficiency_event_disturbs_attitude():
     assert np.max(np.abs(rec.x[:, 3:5])) > 1e-3
 
 
-def test_divergence_stops_the_run_without_exception():
+def test_divergence_is_marked_and_the_run_flies_on_without_exception():
     rec = simulate(scenario(5.0), Constant([-5.0, 0.5, 0.0, 0.0]))
     assert rec.summary["diverged"] and "tilt" in rec.summary["divergence"]
-    assert rec.t[-1] < 2.0
+    assert rec.summary["diverged_at_s"] < 2.0
+    assert rec.t[-1] == 5.0 and np.all(np.isfinite(rec.x))
+    stopped = simulate(scenario(5.0), Constant([-5.0, 0.5, 0.0, 0.0]), config=SimConfig(stop_on_divergence=True))
+    assert stopped.t[-1] == pytest.approx(rec.summary["diverged_at_s"], abs=0.005)
     nan = simulate(scenario(1.0), Constant([math.nan, 0, 0, 0]))
     assert nan.summary["diverged"] and nan.summary["divergence"] == "non-finite state"
     assert divergence(np.r_[200.0, np.zeros(11)]) == "position beyond 100 m"

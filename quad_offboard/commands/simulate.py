@@ -151,7 +151,9 @@ def run(args: argparse.Namespace) -> int:
                                              cfg)
         console.print(f"plot: {plot_records(records, args.plot, scenario.metrics)}")
     if metrics["diverged"]:
-        console.print(f"[red]run diverged at t = {rec.summary.get('t_end_s', 0):.3f} s: "
-                      f"{rec.summary.get('divergence')}[/red]")
+        at = rec.summary.get("diverged_at_s")
+        at = rec.summary.get("t_end_s", 0.0) if at is None else at
+        console.print(f"[red]run diverged at t = {at:.3f} s: {rec.summary.get('divergence')} "
+                      f"(flown on to t = {rec.summary.get('t_end_s', 0.0):.3f} s)[/red]")
         return 1
     return 0

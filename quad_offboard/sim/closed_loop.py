@@ -10,8 +10,11 @@ thrust scaled by the motor efficiencies -> :func:`motor_map` back to [F_z, M_x, 
 net rotor speed Omega_r of the gyroscopic term from the same rotor speeds. For the rate plant the
 commanded body rates pass through the PX4-like :class:`quad_offboard.sim.rate_loop.RateLoop` first.
 
-A run that goes non-finite, leaves a 100 m box or tilts beyond 80 deg stops with ``diverged`` set
-(checked at the end of every controller period).
+A run that leaves a 100 m box or tilts beyond 80 deg is marked ``diverged`` (with the cause and the
+time, checked at the end of every controller period) and, by default, flown on to the end of the
+scenario, so a controller that loses the vehicle is still shown to stay finite (the paper's law must
+run every scenario to the end without NaN). A non-finite state always stops the run;
+``SimConfig.stop_on_divergence`` stops at the first divergence instead.
 """
 
 from __future__ import annotations
@@ -55,6 +58,7 @@ class SimConfig:
     physics_hz: float = 1000.0
     duration_s: float | None = None  # None: the scenario's duration
     rate_loop: RateLoopGains = RateLoopGains()
+    stop_on_divergence: bool = False
 
 
 def true_params(scenario: Scenario, estimated: VehicleParams | None = None) -> VehicleParams:
@@ -125,8 +129,10 @@ def simulate(scenario: Scenario, controller: Controller, *, estimated: VehiclePa
 
     rec_t, rec_x, rec_yd, outs, timing = [], [], [], [], []
     reason = divergence(x)
+    diverged_at = 0.0 if reason is not None else None
     mass_factor, p_true = 1.0, truth0
-    for k in range(n_ticks if reason is None else 0):
+    for k in range(0 if reason is not None and (cfg.stop_on_divergence or not np.all(np.isfinite(x)))
+                   else n_ticks):
         t = k * n_sub / cfg.physics_hz
         ref = traj.sample(t)
         c0 = time.perf_counter()
@@ -161,17 +167,21 @@ def simulate(scenario: Scenario, controller: Controller, *, estimated: VehiclePa
                 return dynamics(s, u_act, p_true, omega_r, force, torque)
 
             x = rk4_step(f, x, dt)
-        reason = divergence(x)  # once per tick: a non-finite state stays non-finite
-        if reason is not None:
+        now = divergence(x)  # once per tick: a non-finite state stays non-finite
+        if now is not None and reason is None:
+            reason, diverged_at = now, (k + 1) * n_sub / cfg.physics_hz
+        if now == "non-finite state" or (reason is not None and cfg.stop_on_divergence):
+            if now == "non-finite state" and reason != now:
+                reason = f"{reason}, then non-finite state at t = {(k + 1) * n_sub / cfg.physics_hz:.3f} s"
             break
 
     return _record(scenario, controller, controller_name, plant_kind, cfg, duration, rec_t, rec_x, rec_yd,
-                   outs, timing, reason)
+                   outs, timing, reason, diverged_at)
 
 
 def _record(scenario: Scenario, controller: Controller, controller_name: str | None, plant_kind: str,
             cfg: SimConfig, duration: float, rec_t, rec_x, rec_yd, outs: list[ControlOutput], timing,
-            reason: str | None) -> FlightRecord:
+            reason: str | None, diverged_at: float | None = None) -> FlightRecord:
     n = len(rec_t)
 
     def stack(get, width: int) -> np.ndarray:
@@ -197,6 +207,6 @@ def _record(scenario: Scenario, controller: Controller, controller_name: str | N
         y_m=stack(lambda o: o.y_m, 4), y_d=np.array(rec_yd).reshape(n, 4), e=stack(lambda o: o.e, 4),
         r=stack(lambda o: o.r, 4), u=stack(lambda o: o.u, 4), diagnostics=diagnostics,
         timing={k: np.array([tt[k] for tt in timing], float) for k in TIMING_FIELDS},
-        summary={"diverged": reason is not None, "divergence": reason,
+        summary={"diverged": reason is not None, "divergence": reason, "diverged_at_s": diverged_at,
                  "t_end_s": float(rec_t[-1]) if rec_t else 0.0},
     )
