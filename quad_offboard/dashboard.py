@@ -53,6 +53,9 @@ class DashboardSnapshot:
     output_names: Sequence[str] = ("z", "y", "x", "psi")
     y: Sequence[float] | None = None
     y_m: Sequence[float] | None = None
+    #: desired outputs y_d (what the user commands, metres / rad); r = xi_m(s)[y_d] carries the DC
+    #: gains d_i(0) and stays in the controller log, not on the screen.
+    y_d: Sequence[float] | None = None
     r: Sequence[float] | None = None
     e: Sequence[float] | None = None
     # inputs with their limits
@@ -149,12 +152,12 @@ def _outputs_table(s: DashboardSnapshot) -> Table:
     t = Table(title="outputs", title_justify="left", title_style="bold", box=None, padding=(0, 1),
               show_edge=False, header_style="dim")
     t.add_column("", width=4, no_wrap=True)
-    for name in ("y", "y_m", "r", "e"):
+    for name in ("y", "y_d", "y_m", "e"):
         t.add_column(name, justify="right", width=8, no_wrap=True)
     for i, name in enumerate(s.output_names):
         e = _item(s.e, i)
         e_style = "" if e is None or abs(e) < 0.05 else "yellow"
-        t.add_row(str(name)[:4], _num(_item(s.y, i)), _num(_item(s.y_m, i)), _num(_item(s.r, i)),
+        t.add_row(str(name)[:4], _num(_item(s.y, i)), _num(_item(s.y_d, i)), _num(_item(s.y_m, i)),
                   Text(_num(e), style=e_style))
     return t
 

@@ -26,7 +26,8 @@ def flying() -> DashboardSnapshot:
         rates_hz={"ATTITUDE": 250.0, "LOCAL_POSITION_NED": 249.6, "HEARTBEAT": 1.0, "TIMESYNC": 1.0},
         loss_fraction=0.0012, latency_ms_p50=0.31, latency_ms_p99=1.7, flavour="px4", mode="OFFBOARD",
         armed=True, landed="in_air", t=12.34,
-        y=[-1.0, 0.5, 0.2, 0.1], y_m=[-1.01, 0.49, 0.21, 0.1], r=[-1.0, 0.5, 0.2, 0.1],
+        y=[-1.0, 0.5, 0.2, 0.1], y_m=[-1.01, 0.49, 0.21, 0.1], y_d=[-1.0, 0.5, 0.2, 0.1],
+        r=[-4.0, 8.0, 3.2, 0.4],
         e=[0.0123, 0.01, -0.01, 0.0],
         u=[-14.52, 0.1, -0.2, 0.1162], u_min=[-14.52, -1.452, -1.452, -0.1162],
         u_max=[0.0, 1.452, 1.452, 0.1162],
@@ -51,7 +52,7 @@ def test_flying_snapshot_fits_80x24_and_shows_everything() -> None:
         assert needle in text, needle
     cells = [ln.split() for ln in lines]
     row = {c[0]: c for c in cells if c and c[0] in ("z", "y", "x", "psi")}
-    assert row["z"][1:5] == ["-1.000", "-1.010", "-1.000", "+0.012"]  # y, y_m, r, e
+    assert row["z"][1:5] == ["-1.000", "-1.000", "-1.010", "+0.012"]  # y, y_d, y_m, e
     assert row["psi"][1:5] == ["+0.100", "+0.100", "+0.100", "+0.000"]
     # inputs: F_z at its lower limit and M_z at its upper one carry saturation marks, M_x does not
     assert row["z"][-1] == "▼" and row["z"][5] == "F_z"

@@ -53,6 +53,8 @@ def snapshot(runner: FlightRunner):
         output_names=tuple(plant.output_names) if plant is not None else ("z", "y", "x", "psi"),
         y=None if out is None else np.asarray(out.y), y_m=None if out is None else np.asarray(out.y_m),
         r=None if out is None else np.asarray(out.r), e=None if out is None else np.asarray(out.e),
+        y_d=runner.recorder.y_d[-1] if getattr(runner, "recorder", None) is not None and runner.recorder.y_d
+        else None,
         input_names=tuple(plant.input_names) if plant is not None else (),
         u=None if out is None else np.asarray(out.u), u_min=np.asarray(u_min), u_max=np.asarray(u_max),
         theta_dev=None if out is None else out.diagnostics.get("theta_dev_norm"),
