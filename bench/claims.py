@@ -321,7 +321,7 @@ def _label(preset: str, tr: dict) -> str:
     return f"{preset} (diverged at {tr['diverged_at_s']:.2f} s)" if tr.get("diverged") else preset
 
 
-def plot_traces(out_dir: Path) -> list[Path]:
+def plot_traces(out_dir: Path, suffix: str = "") -> list[Path]:
     """Figures like the paper's Fig. 2 (altitude and F_z) and Fig. 3 (north/east), every preset on the
     same axes."""
     import matplotlib
@@ -345,7 +345,7 @@ def plot_traces(out_dir: Path) -> list[Path]:
         a1.legend(fontsize=7)
         a1.set_title("elevation (110 % plant): 1 m climb at 1 s, 2 N pulse at 6 s")
         fig.tight_layout()
-        paths.append(out_dir / "claims_elevation.png")
+        paths.append(out_dir / f"claims_elevation{suffix}.png")
         fig.savefig(paths[-1], dpi=110)
         plt.close(fig)
     if any(k[0] == "circle" for k in TRACES):
@@ -365,7 +365,7 @@ def plot_traces(out_dir: Path) -> list[Path]:
         a1.legend(fontsize=7)
         a1.set_title("circle (110 % plant): 0.5 m radius, 4 s per lap")
         fig.tight_layout()
-        paths.append(out_dir / "claims_circle.png")
+        paths.append(out_dir / f"claims_circle{suffix}.png")
         fig.savefig(paths[-1], dpi=110)
         plt.close(fig)
     return paths
@@ -377,11 +377,18 @@ def main(argv: list[str] | None = None) -> int:
         "--scenarios", nargs="+", default=[p.stem for p in sorted((CONFIG_ROOT / "scenarios").glob("*.yaml"))]
     )
     ap.add_argument("--plant", default="thrust-torque", choices=("thrust-torque", "rates"))
-    ap.add_argument("--md", type=Path, default=ROOT / "docs" / "claims.md")
-    ap.add_argument("--json", type=Path, default=ROOT / "bench" / "results" / "claims.json")
+    ap.add_argument("--md", type=Path, default=None,
+                    help="markdown out (default docs/claims.md; rates: results/claims_rates.md)")
+    ap.add_argument("--json", type=Path, default=None,
+                    help="JSON out (default bench/results/claims.json; rates: claims_rates.json)")
     ap.add_argument("--render-only", action="store_true",
                     help="rewrite the markdown from the existing JSON (no simulation, no figures)")
     args = ap.parse_args(argv)
+    suffix = "" if args.plant == "thrust-torque" else "_rates"
+    if args.md is None:
+        args.md = ROOT / "bench" / "results" / "claims_rates.md" if suffix else ROOT / "docs" / "claims.md"
+    if args.json is None:
+        args.json = ROOT / "bench" / "results" / f"claims{suffix}.json"
     if args.render_only:
         data = json.loads(args.json.read_text())
         args.md.write_text(claims_table(data["design"], data["runs"])[1])
@@ -398,7 +405,7 @@ def main(argv: list[str] | None = None) -> int:
         )
     )
     args.md.write_text(md)
-    plot_traces(args.json.parent)
+    plot_traces(args.json.parent, suffix)
     print(md)
     return 0
 
