@@ -110,6 +110,13 @@ class SetpointResult:
     stamp_unit: Literal["ms", "us"] = "ms"
 
 
+#: pymavlink's flat-earth radius (mavextra.gps_offset), so DO_REPOSITION inverts GLOBAL_POSITION_INT
+EARTH_RADIUS_M = 6378100.0
+#: PX4 SITL's battery simulator defaults (SIM_BAT_DRAIN, SIM_BAT_MIN_PCT)
+BATTERY_DRAIN_S = 60.0
+BATTERY_MIN = 0.5
+
+
 def _finite_all(values) -> bool:
     return all(math.isfinite(float(v)) for v in values)
 
@@ -130,6 +137,13 @@ class Autopilot:
         self.mav_type = M.MAV_TYPE_QUADROTOR
         self.armed = False
         self.mode = self.mode_named("AUTO.LOITER" if flavour == "px4" else "LOITER")
+        #: PX4: the last mode asked for that does not prevent arming (not LAND, RTL, TAKEOFF); a
+        #: disarm in LAND/RTL/TAKEOFF returns to it, as PX4's user mode intention does
+        self._after_disarm = self.mode
+        #: simulated battery state of charge 0..1 (PX4 SITL's battery simulator: drains while armed
+        #: over BATTERY_DRAIN_S down to BATTERY_MIN, full again once disarmed)
+        self.battery = 1.0
+        self._battery_t: float | None = None
         self.failsafe = False
         self.failsafe_since: float | None = None
         self.failsafe_action_done = False
@@ -211,6 +225,8 @@ class Autopilot:
                                      text="OFFBOARD rejected: no offboard setpoint stream")
         self.failsafe = False
         self.failsafe_since = None
+        if mode.kind not in ("land", "rtl", "takeoff"):
+            self._after_disarm = mode
         if mode.kind == "takeoff":
             self._takeoff_alt = self.params.get("takeoff_alt_m") if self.params.has_key("takeoff_alt_m") \
                 else 2.5
@@ -263,7 +279,16 @@ class Autopilot:
         self.failsafe_since = None
         self.heartbeat_due = True
         self._say(M.MAV_SEVERITY_INFO, "Disarmed" + (f": {reason}" if reason else ""))
+        if self.flavour == "px4" and self.mode.kind in ("land", "rtl", "takeoff"):
+            self._enter(self._after_disarm)  # PX4 leaves modes that prevent arming on disarm
         return CommandResult(M.MAV_RESULT_ACCEPTED)
+
+    @property
+    def armable(self) -> bool:
+        """Whether a (not forced) arm would be accepted now: SYS_STATUS's pre-arm check bit."""
+        if self.crashed or self.mode.kind in ("manual", "land", "rtl"):
+            return False
+        return not (self.flavour == "px4" and self.mode.kind == "offboard" and not self.stream_live())
 
     # --- commands ------------------------------------------------------------------------------------------
 
@@ -288,7 +313,35 @@ class Autopilot:
             return self.request_mode(self.mode_named("AUTO.LAND" if px4 else "LAND").custom_mode)
         if command == M.MAV_CMD_NAV_RETURN_TO_LAUNCH:
             return self.request_mode(self.mode_named("AUTO.RTL" if px4 else "RTL").custom_mode)
+        if command == M.MAV_CMD_DO_REPOSITION and px4:
+            return self._reposition(p)
         return CommandResult(M.MAV_RESULT_UNSUPPORTED)
+
+    def _reposition(self, p: list[float]) -> CommandResult:
+        """DO_REPOSITION (MAVSDK's goto_location): p2 bit 0 switches to AUTO.LOITER, p4 yaw (NaN:
+        keep; PX4 reads it in radians, which MAVSDK sends), p5/p6 latitude/longitude (deg), p7 altitude AMSL
+        (NaN: keep). Flown when armed and in
+        the air in AUTO.LOITER; on the ground only the mode changes (PX4's Hold does not take off)."""
+        change_mode = math.isfinite(p[1]) and int(p[1]) & 1
+        if not change_mode and self.mode.kind != "hold":
+            return CommandResult(M.MAV_RESULT_ACCEPTED)  # PX4: the target applies once in Hold
+        if change_mode:
+            result = self.request_mode(self.mode_named("AUTO.LOITER").custom_mode)
+            if result.result != M.MAV_RESULT_ACCEPTED:
+                return result
+        cur = self._pos()
+        north, east = float(cur[0]), float(cur[1])
+        if math.isfinite(p[4]) and math.isfinite(p[5]):
+            lat0 = math.radians(self.home.lat_deg)
+            north = math.radians(p[4] - self.home.lat_deg) * EARTH_RADIUS_M
+            east = math.radians(p[5] - self.home.lon_deg) * EARTH_RADIUS_M * math.cos(lat0)
+        down = min(float(cur[2]), 0.0)
+        if math.isfinite(p[6]):
+            down = min(-(p[6] - self.home.alt_m), 0.0)
+        yaw = float(p[3]) if math.isfinite(p[3]) else self._yaw()  # radians, as PX4 and MAVSDK use it
+        if self.armed and not self._landed:
+            self._hold = PositionSetpoint(position=(north, east, down), yaw=yaw)
+        return CommandResult(M.MAV_RESULT_ACCEPTED)
 
     def _takeoff_command(self, alt: float) -> CommandResult:
         if self.flavour == "px4":
@@ -438,6 +491,12 @@ class Autopilot:
     def observe(self, now: float, meas: Measurement, landed: bool, crashed: bool,
                 crash_reason: str | None = None) -> None:
         """Take in the vehicle's state at simulated time *now* (before :meth:`update`)."""
+        if self.armed and self._battery_t is not None:
+            drained = max(0.0, now - self._battery_t) / BATTERY_DRAIN_S
+            self.battery = max(BATTERY_MIN, self.battery - drained)
+        elif not self.armed:
+            self.battery = 1.0
+        self._battery_t = now
         self.now = now
         self._meas = meas
         self._landed = landed

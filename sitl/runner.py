@@ -48,6 +48,10 @@ MAX_LAG_S = 0.5
 REJECT_TEXT_INTERVAL_S = 1.0
 #: Ticks kept for the pacing percentile.
 PACING_WINDOW = 100_000
+#: COMMAND_INT frames whose x, y are latitude / longitude in degE7, and those of them with z above home
+GLOBAL_FRAMES = frozenset((M.MAV_FRAME_GLOBAL, M.MAV_FRAME_GLOBAL_RELATIVE_ALT, M.MAV_FRAME_GLOBAL_INT,
+                           M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT))
+RELATIVE_ALT_FRAMES = frozenset((M.MAV_FRAME_GLOBAL_RELATIVE_ALT, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT))
 FTP_ERR_FAIL = 1
 FTP_ERR_FILE_NOT_FOUND = 10
 
@@ -231,7 +235,7 @@ class Sitl:
                 system_status=ap.system_status, landed_state=ap.landed_state, attitude_target_q=at.q,
                 attitude_target_rates=at.body_rates, attitude_target_thrust=at.thrust,
                 rotor_speed_max=self.vehicle.params.rotor_speed_max, flavour=self.cfg.flavour,
-                system_id=self.cfg.system_id)
+                system_id=self.cfg.system_id, armable=ap.armable, battery=ap.battery)
         return self._snap
 
     def build(self, link: Link, msg_id: int) -> mavlink.MAVLink_message | None:
@@ -412,6 +416,10 @@ class Sitl:
             p = [msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7]
         else:
             p = [msg.param1, msg.param2, msg.param3, msg.param4, float(msg.x), float(msg.y), msg.z]
+            if msg.frame in GLOBAL_FRAMES:  # x, y are degE7; relative frames: z above home
+                p[4], p[5] = p[4] * 1e-7, p[5] * 1e-7
+                if msg.frame in RELATIVE_ALT_FRAMES:
+                    p[6] = p[6] + self.home.alt_m
         send: tuple[int, ...] = ()
         text = None
         if cmd == M.MAV_CMD_SET_MESSAGE_INTERVAL:

@@ -56,6 +56,10 @@ class Snapshot:
     rotor_speed_max: float
     flavour: str = "px4"
     system_id: int = 1
+    #: a plain arm would be accepted (SYS_STATUS pre-arm check bit, MAVSDK's health.is_armable)
+    armable: bool = True
+    #: battery state of charge 0..1
+    battery: float = 1.0
 
     @property
     def time_boot_ms(self) -> int:
@@ -69,11 +73,61 @@ def heartbeat(mav: mavlink.MAVLink, s: Snapshot) -> mavlink.MAVLink_message:
     return mav.heartbeat_encode(s.mav_type, s.autopilot, s.base_mode, s.custom_mode, s.system_status)
 
 
+#: Simulated battery (PX4 SITL's): 4S LiPo, BAT1_V_CHARGED 4.05 V and BAT1_V_EMPTY 3.5 V a cell.
+BATTERY_CELLS, CELL_V_FULL, CELL_V_EMPTY = 4, 4.05, 3.5
+
+
+def cell_voltage(s: Snapshot) -> float:
+    return CELL_V_EMPTY + (CELL_V_FULL - CELL_V_EMPTY) * s.battery
+
+
 def sys_status(mav: mavlink.MAVLink, s: Snapshot) -> mavlink.MAVLink_message:
-    # battery not simulated: voltage UINT16_MAX, current -1, remaining -1 ("unknown")
-    # no geofence: not present, not enabled, but healthy (not breached), as autopilots report it
-    healthy = SENSORS | M.MAV_SYS_STATUS_GEOFENCE
-    return mav.sys_status_encode(SENSORS, SENSORS, healthy, 0, 65535, -1, -1, 0, 0, 0, 0, 0, 0)
+    # no geofence: not present, not enabled, but healthy (not breached), as autopilots report it;
+    # the pre-arm check bit is present and enabled, healthy when arming would be accepted (PX4)
+    present = SENSORS | M.MAV_SYS_STATUS_PREARM_CHECK
+    healthy = SENSORS | M.MAV_SYS_STATUS_GEOFENCE | (M.MAV_SYS_STATUS_PREARM_CHECK if s.armable else 0)
+    mv = int(round(BATTERY_CELLS * cell_voltage(s) * 1000.0))
+    return mav.sys_status_encode(present, present, healthy, 0, mv, -1, int(round(s.battery * 100.0)),
+                                 0, 0, 0, 0, 0, 0)
+
+
+def battery_status(mav: mavlink.MAVLink, s: Snapshot) -> mavlink.MAVLink_message:
+    """Cell voltages (mV, unused cells UINT16_MAX), current and consumption unknown (-1)."""
+    cells = [int(round(cell_voltage(s) * 1000.0))] * BATTERY_CELLS + [65535] * (10 - BATTERY_CELLS)
+    return mav.battery_status_encode(0, M.MAV_BATTERY_FUNCTION_ALL, M.MAV_BATTERY_TYPE_LIPO, 32767, cells,
+                                     -1, -1, -1, int(round(s.battery * 100.0)), 0,
+                                     M.MAV_BATTERY_CHARGE_STATE_OK)
+
+
+def gps_raw_int(mav: mavlink.MAVLink, s: Snapshot) -> mavlink.MAVLink_message:
+    """A perfect 3D fix at the true position (10 satellites, HDOP/VDOP 0.8/1.2), ground speed and
+    course over ground."""
+    lat, lon = _lat_lon(s)
+    v = s.meas.velocity
+    speed = math.hypot(float(v[0]), float(v[1]))
+    cog = int(round(math.degrees(math.atan2(v[1], v[0])) * 100.0)) % 36000
+    alt_mm = int(round((s.home.alt_m - float(s.meas.position[2])) * 1000.0))
+    return mav.gps_raw_int_encode(s.time_us, M.GPS_FIX_TYPE_3D_FIX, int(round(lat * 1e7)),
+                                  int(round(lon * 1e7)), alt_mm, 80, 120, int(round(speed * 100.0)), cog, 10,
+                                  alt_mm, 300, 500, 100, 0, 0)
+
+
+def vfr_hud(mav: mavlink.MAVLink, s: Snapshot) -> mavlink.MAVLink_message:
+    """Airspeed = ground speed (no wind estimate), heading (deg), throttle (% of the thrust target), AMSL
+    altitude, climb rate. pymavlink's wait_gps_fix() waits for it."""
+    v = s.meas.velocity
+    speed = math.hypot(float(v[0]), float(v[1]))
+    hdg = int(round(math.degrees(s.meas.euler[2]))) % 360
+    throttle = int(round(100.0 * min(max(s.attitude_target_thrust, 0.0), 1.0)))
+    amsl = s.home.alt_m - float(s.meas.position[2])
+    return mav.vfr_hud_encode(speed, speed, hdg, throttle, amsl, -float(v[2]))
+
+
+def altitude(mav: mavlink.MAVLink, s: Snapshot) -> mavlink.MAVLink_message:
+    """AMSL, local (up) and relative to home; no terrain or distance sensor (NaN)."""
+    up = -float(s.meas.position[2])
+    amsl = s.home.alt_m + up
+    return mav.altitude_encode(s.time_us, amsl, amsl, up, up, math.nan, math.nan)
 
 
 def extended_sys_state(mav: mavlink.MAVLink, s: Snapshot) -> mavlink.MAVLink_message:
@@ -187,6 +241,10 @@ BUILDERS: dict[int, Builder] = {
     M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: servo_output_raw,
     M.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS: actuator_output_status,
     M.MAVLINK_MSG_ID_SYSTEM_TIME: system_time,
+    M.MAVLINK_MSG_ID_GPS_RAW_INT: gps_raw_int,
+    M.MAVLINK_MSG_ID_BATTERY_STATUS: battery_status,
+    M.MAVLINK_MSG_ID_ALTITUDE: altitude,
+    M.MAVLINK_MSG_ID_VFR_HUD: vfr_hud,
 }
 #: name -> id for the streams a config file may name.
 STREAM_IDS: dict[str, int] = {M.mavlink_map[i].msgname: i for i in BUILDERS}

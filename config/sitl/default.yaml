@@ -28,6 +28,10 @@ links:
       ATTITUDE_TARGET: 10
       ACTUATOR_OUTPUT_STATUS: 10
       SYSTEM_TIME: 1
+      GPS_RAW_INT: 5
+      BATTERY_STATUS: 1
+      ALTITUDE: 10
+      VFR_HUD: 10
   gcs:
     bind: 127.0.0.1:18570
     remote: 127.0.0.1:14550
@@ -42,6 +46,10 @@ links:
       ATTITUDE_TARGET: 2
       ACTUATOR_OUTPUT_STATUS: 2
       SYSTEM_TIME: 1
+      GPS_RAW_INT: 1
+      BATTERY_STATUS: 0.5
+      ALTITUDE: 1
+      VFR_HUD: 4
 
 # docs/lockstep.md
 lockstep:
