@@ -568,7 +568,8 @@ class Autopilot:
                 self._land = LandSetpoint(descent_rate=self.params.get("land_speed_m_s"), hold_xy=(0.0, 0.0))
             return self._land
         if self._hold is None:
-            self._hold = PositionSetpoint(position=(0.0, 0.0, float(min(p[2], -2.0))), yaw=self._yaw())
+            climb_to = -self.params.get_or("rtl_return_alt_m", 2.0)
+            self._hold = PositionSetpoint(position=(0.0, 0.0, float(min(p[2], climb_to))), yaw=self._yaw())
         return self._hold
 
     def _failsafe_logic(self, now: float) -> None:
@@ -642,6 +643,7 @@ class Autopilot:
 
     def autopilot_version(self, mav: mavlink.MAVLink) -> mavlink.MAVLink_message:
         caps = (M.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+                | M.MAV_PROTOCOL_CAPABILITY_MISSION_INT | M.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
                 | M.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
                 | M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
                 | (M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE if self.flavour == "px4"

@@ -101,6 +101,9 @@ def px4_specs(hover_throttle: float, **common) -> list[ParamSpec]:
         ParamSpec("land_speed_m_s", "MPC_LAND_SPEED", 0.7, "landing descent speed (m/s)", 0.1, 5.0),
         ParamSpec("takeoff_alt_m", "MIS_TAKEOFF_ALT", 2.5, "default takeoff altitude (m above home)",
                   0.0, 100.0),
+        ParamSpec("rtl_return_alt_m", "RTL_RETURN_ALT", 2.0,
+                  "RTL climbs to at least this altitude (m above home) before returning (PX4's default is "
+                  "60 m; the SITL's keeps flights short)", 0.0, 150.0),
         *_common_specs(sysid_name="MAV_SYS_ID", **common),
     ]
 

@@ -363,6 +363,14 @@ class Sitl:
             if self._for_us(msg.target_system, msg.target_component):
                 link.send(link.mav.mission_count_encode(msg.get_srcSystem(), msg.get_srcComponent(), 0,
                                                         getattr(msg, "mission_type", 0)), to=peer)
+        elif t in ("MISSION_COUNT", "MISSION_CLEAR_ALL"):
+            # no missions: clearing the (empty) plan is accepted, an upload refused at once (not left to
+            # time out), so MAVSDK's mission / mission_raw report an error instead of hanging
+            if self._for_us(msg.target_system, msg.target_component):
+                result = M.MAV_MISSION_ACCEPTED if t == "MISSION_CLEAR_ALL" or msg.count == 0 \
+                    else M.MAV_MISSION_UNSUPPORTED
+                link.send(link.mav.mission_ack_encode(msg.get_srcSystem(), msg.get_srcComponent(), result,
+                                                      getattr(msg, "mission_type", 0)), to=peer)
 
     def clock_ns(self) -> int:
         """Simulated time for TIMESYNC: the tick time in lockstep, the running clock in real time."""

@@ -15,6 +15,7 @@ from _sitl_harness import SitlProcess
 pytest.importorskip("mavsdk.asyncio")
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk  # noqa: E402
 from mavsdk.asyncio.plugins.action import ActionAsync  # noqa: E402
+from mavsdk.asyncio.plugins.mission_raw import MissionItem, MissionRawAsync, MissionRawError  # noqa: E402
 from mavsdk.asyncio.plugins.offboard import (  # noqa: E402
     OffboardAsync,
     PositionNedYaw,
@@ -78,6 +79,16 @@ async def takeoff_and_land(port: int) -> dict:
         alt = await first(tel.subscribe_altitude())
         assert alt.altitude_relative_m == pytest.approx(0.0, abs=0.05), alt
         home = await first(tel.subscribe_position())
+        # RTL altitude is a parameter (RTL_RETURN_ALT); the (empty) mission downloads; an upload is refused
+        # at once rather than left to time out (the SITL flies no missions)
+        await action.set_return_to_launch_altitude(4.0)
+        assert await action.get_return_to_launch_altitude() == pytest.approx(4.0)
+        mission = MissionRawAsync(system)
+        assert await asyncio.wait_for(mission.download_mission(), 5.0) == []
+        item = MissionItem(0, 6, 16, 1, 1, 0.0, 0.0, 0.0, float("nan"), int(home.latitude_deg * 1e7),
+                           int(home.longitude_deg * 1e7), 5.0, 0)
+        with pytest.raises(MissionRawError):
+            await asyncio.wait_for(mission.upload_mission([item]), 5.0)
 
         await action.arm()
         await action.set_takeoff_altitude(3.0)
