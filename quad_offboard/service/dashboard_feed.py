@@ -44,6 +44,8 @@ def snapshot(runner: FlightRunner):
         u_max = [-runner.cfg.limits.thrust_min * p.thrust_max_n, p.roll_torque_max_nm,
                  p.pitch_torque_max_nm, p.yaw_torque_max_nm]
     fs = runner.stop_reason
+    if fs is not None and fs.kind in ("pilot", "signal"):  # the pilot's stop: in the messages, no FAILSAFE
+        fs = None
     values = dict(
         heartbeat_age_s=session.heartbeat_age(), rates_hz=conn.stats.rates_hz(),
         loss_fraction=conn.stats.loss_fraction, latency_ms_p50=lat.latency_ms_p50,

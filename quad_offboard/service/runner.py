@@ -73,6 +73,8 @@ EXIT_SIGTERM = 143
 Phase = Literal["stream", "takeoff", "hold-position", "control", "paused", "idle"]
 POSITION_SOURCES = ("LOCAL_POSITION_NED", "ODOMETRY")
 ATTITUDE_SOURCES = ("ATTITUDE", "ATTITUDE_QUATERNION", "ODOMETRY")
+#: stop kinds that are the pilot's, not the supervisor's (no failsafe; exit 0 / 130 / 143)
+PILOT_KINDS = ("pilot", "signal")
 #: SET_POSITION_TARGET_LOCAL_NED type_mask: position + yaw (velocity, acceleration, yaw rate ignored).
 POSITION_ONLY_MASK = 0b0000_1001_1111_1000
 
@@ -169,6 +171,7 @@ class FlightResult:
     metrics: dict[str, Any] = field(default_factory=dict)
     failsafe: Trigger | None = None
     failsafe_time_unix: float | None = None
+    stopped_by: str | None = None  # a pilot (key) or signal stop: not a failsafe
     timing: dict[str, float] = field(default_factory=dict)
     link_latency_ms: dict[str, float] = field(default_factory=dict)
     hand_back_confirmed: bool | None = None
@@ -266,7 +269,7 @@ class FlightRunner:
 
     def request_stop(self, trig: Trigger, code: int) -> None:
         """Stop driving at once (the loop falls back to the safe setpoint) and hand the vehicle back."""
-        first = self.supervisor.offer(trig, self.t_scenario) if trig.kind not in ("pilot", "signal") else trig
+        first = self.supervisor.offer(trig, self.t_scenario) if trig.kind not in PILOT_KINDS else trig
         if self.stop_reason is not None:
             return
         if first is None and self.supervisor.tripped is not None:
@@ -667,9 +670,14 @@ class FlightRunner:
         if self.req.lockstep:  # no wall-clock deadlines in lockstep: the figure is the compute time
             timing["loop_jitter_p99_ms"] = timing["compute_p99_ms"]
         lat = self.session.latency
-        fs = self.stop_reason if self.stop_reason is not None and self.stop_reason.kind != "pilot" else None
+        # a stop by the pilot (dashboard key) or by SIGINT/SIGTERM is not a failsafe: it is kept in
+        # ``stopped_by``, so ``--json`` and ``report`` (exit 1 = failsafe) agree with exit 0 / 130 / 143
+        fs = self.stop_reason if self.stop_reason is not None and self.stop_reason.kind not in PILOT_KINDS \
+            else None
+        stopped_by = self.stop_reason.describe() if self.stop_reason is not None and fs is None else None
         summary = {"diverged": self.divergence is not None, "divergence": self.divergence,
-                   "failsafe": fs.describe() if fs else None, "exit_code": code, "message": message,
+                   "failsafe": fs.describe() if fs else None, "stopped_by": stopped_by,
+                   "exit_code": code, "message": message,
                    "t_end_s": self.recorder.t[-1] if self.recorder and len(self.recorder) else 0.0}
         if self.recorder is not None:
             record = self.recorder.record(summary)
@@ -681,7 +689,7 @@ class FlightRunner:
                                      "diverged": False}
         return FlightResult(
             exit_code=code, message=message, record=record, metrics=metrics, failsafe=fs,
-            failsafe_time_unix=self.failsafe_time_unix, timing=timing,
+            failsafe_time_unix=self.failsafe_time_unix, stopped_by=stopped_by, timing=timing,
             link_latency_ms={"timesync_latency_ms_p50": lat.latency_ms_p50,
                              "timesync_latency_ms_p99": lat.latency_ms_p99},
             hand_back_confirmed=confirmed, completed=self.control_done.is_set() and self.stop_reason is None)
@@ -787,6 +795,7 @@ def result_json(result: FlightResult, req: FlyRequest) -> dict[str, Any]:
         "failsafe": result.failsafe.describe() if result.failsafe else None,
         "failsafe_kind": result.failsafe.kind if result.failsafe else None,
         "stop_time_unix": result.failsafe_time_unix,
+        "stopped_by": result.stopped_by,
         "exit_code": result.exit_code,
         "message": result.message,
         "completed": result.completed,
