@@ -56,6 +56,9 @@ from sitl.setpoints import (
 )
 from sitl.vehicle import Measurement
 
+#: PX4 1.14 land speed profile defaults: MPC_LAND_ALT1, MPC_LAND_ALT2 (m above home), MPC_Z_V_AUTO_DN (m/s)
+LAND_ALT1_M, LAND_ALT2_M, LAND_FAST_DESCENT_M_S = 10.0, 5.0, 1.5
+
 
 @dataclass(frozen=True)
 class FlightControlGains:
@@ -404,7 +407,12 @@ class FlightController:
                 self._land_xy = np.asarray(sp.hold_xy if sp.hold_xy is not None else s.position[:2], float)
             use_pos[:2] = True
             target[:2] = self._land_xy
-            v_des[2] = sp.descent_rate
+            # PX4's land speed profile: MPC_Z_V_AUTO_DN above MPC_LAND_ALT1, MPC_LAND_SPEED below
+            # MPC_LAND_ALT2, linear in between (a landing from 100 m does not take minutes)
+            height = -float(s.position[2])
+            fast = max(LAND_FAST_DESCENT_M_S, sp.descent_rate)
+            blend = min(max((height - LAND_ALT2_M) / (LAND_ALT1_M - LAND_ALT2_M), 0.0), 1.0)
+            v_des[2] = sp.descent_rate + blend * (fast - sp.descent_rate)
             if self._yaw_sp is None:
                 self._yaw_sp = yaw_now
         else:

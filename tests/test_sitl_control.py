@@ -104,6 +104,19 @@ def test_lands_and_reports_landed():
     assert np.all(fc.update(DT, veh.measurement(), land) == 0.0)  # motors to idle on the ground
 
 
+def test_land_descends_fast_high_up_and_slows_to_the_land_speed_low_down():
+    """PX4's profile: 1.5 m/s (MPC_Z_V_AUTO_DN) above 10 m, MPC_LAND_SPEED below 5 m."""
+    veh, fc = hovering(-20.0)
+    traj = fly(veh, fc, LandSetpoint(descent_rate=0.7), 9.0)
+    vz, z = traj[:, 8], traj[:, 2]
+    high = (z < -11.0) & (np.arange(len(z)) > RATE_HZ * 2)
+    assert high.any() and vz[high].mean() == pytest.approx(1.5, abs=0.15)
+    traj = fly(veh, fc, LandSetpoint(descent_rate=0.7), 12.0)
+    low = (traj[:, 2] > -4.0) & (traj[:, 2] < -1.0)
+    assert low.any() and traj[low, 8].mean() == pytest.approx(0.7, abs=0.1)
+    assert veh.landed and not veh.crashed
+
+
 def test_flies_a_velocity_setpoint_and_turns_with_a_yaw_rate():
     veh, fc = hovering(-10.0)
     traj = fly(veh, fc, PositionSetpoint(position=None, velocity=(1.0, 0.5, -0.5), yaw_rate=0.5), 6.0)
