@@ -29,6 +29,7 @@ def _wait_rows(path, rows: int, timeout: float, proc: subprocess.Popen) -> None:
     pytest.fail(f"no {rows} controller-log rows within {timeout} s")
 
 
+@pytest.mark.slow
 def test_sigint_mid_flight_is_a_pilot_stop_not_a_failsafe(tmp_path):
     sitl = start_sitl("hover", lockstep=True, log_path=tmp_path / "sitl.log")
     log = tmp_path / "log"
