@@ -68,6 +68,8 @@ def teardown_logging(handlers: list[logging.Handler]) -> None:
 async def fly_async(req: FlyRequest, controller_factory=None) -> FlightResult:
     """Open the link, run one flight, close everything (the .tlog and logs are flushed on every exit)."""
     tlog = req.log_dir / "flight.tlog" if req.log_dir else None
+    if tlog is not None:  # one flight per --log DIR, like controller_log.csv and fly.log (the writer appends)
+        tlog.unlink(missing_ok=True)
     try:
         conn_cm = MavlinkConnection.open(req.url, source_system=req.source_system, source_component=191,
                                          tlog_path=tlog, connect_timeout=req.cfg.connect_timeout_s)
