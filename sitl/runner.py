@@ -145,6 +145,8 @@ class Sitl:
             self.close()
             raise
         self.time_us = 0
+        #: wall-clock Unix time (us) at simulated t = 0: SYSTEM_TIME's clock, as PX4 SITL takes the host's
+        self.epoch_us = int(time.time() * 1e6)
         self.running = True
         self.engaged_at_us: int | None = None
         self.pacing = PacingStats()
@@ -235,7 +237,8 @@ class Sitl:
                 system_status=ap.system_status, landed_state=ap.landed_state, attitude_target_q=at.q,
                 attitude_target_rates=at.body_rates, attitude_target_thrust=at.thrust,
                 rotor_speed_max=self.vehicle.params.rotor_speed_max, flavour=self.cfg.flavour,
-                system_id=self.cfg.system_id, armable=ap.armable, battery=ap.battery)
+                system_id=self.cfg.system_id, armable=ap.armable, battery=ap.battery,
+                epoch_us=self.epoch_us)
         return self._snap
 
     def build(self, link: Link, msg_id: int) -> mavlink.MAVLink_message | None:

@@ -60,6 +60,8 @@ class Snapshot:
     armable: bool = True
     #: battery state of charge 0..1
     battery: float = 1.0
+    #: Unix time (us) at simulated t = 0; 0: unknown
+    epoch_us: int = 0
 
     @property
     def time_boot_ms(self) -> int:
@@ -218,7 +220,8 @@ def actuator_output_status(mav: mavlink.MAVLink, s: Snapshot) -> mavlink.MAVLink
 
 
 def system_time(mav: mavlink.MAVLink, s: Snapshot) -> mavlink.MAVLink_message:
-    return mav.system_time_encode(0, s.time_boot_ms)  # no GPS time in simulation: unix time 0 (unknown)
+    # Unix time advances with simulated time from the host's clock at start (PX4 SITL's GPS time)
+    return mav.system_time_encode(s.epoch_us + s.time_us if s.epoch_us else 0, s.time_boot_ms)
 
 
 def _i16(v: float) -> int:

@@ -79,6 +79,7 @@ async def takeoff_and_land(port: int) -> dict:
         alt = await first(tel.subscribe_altitude())
         assert alt.altitude_relative_m == pytest.approx(0.0, abs=0.05), alt
         home = await first(tel.subscribe_position())
+        assert await first(tel.subscribe_unix_epoch_time()) > 1_600_000_000_000_000  # SYSTEM_TIME, us
         # RTL altitude is a parameter (RTL_RETURN_ALT); the (empty) mission downloads; an upload is refused
         # at once rather than left to time out (the SITL flies no missions)
         await action.set_return_to_launch_altitude(4.0)
