@@ -39,6 +39,13 @@ def fly_command(sitl: SitlProcess, scenario: str, tmp: Path, *extra: str,
 
 def run_fly(sitl: SitlProcess, scenario: str, tmp: Path, *extra: str,
             controller: str = CONTROLLER) -> tuple[subprocess.CompletedProcess, dict]:
+    if "--config" not in extra:
+        # Flights that do not test the watchdog get a 1 s telemetry timeout, so a CPU-starved SITL on a
+        # loaded 2-core CI machine is not mistaken for a lost link (the watchdog tests use the 0.3 s default).
+        tmp.mkdir(parents=True, exist_ok=True)
+        lenient = tmp / "lenient-watchdog.yaml"
+        lenient.write_text("safety:\n  telemetry_timeout_s: 1.0\n")
+        extra = (*extra, "--config", str(lenient))
     proc = subprocess.run(fly_command(sitl, scenario, tmp, *extra, controller=controller),
                           capture_output=True, text=True,
                           timeout=FLY_TIMEOUT_S, stdin=subprocess.DEVNULL)
