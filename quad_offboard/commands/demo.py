@@ -26,7 +26,9 @@ def _terminate(signum: int, frame) -> None:
 def run(args: argparse.Namespace) -> int:
     from quad_offboard.service.sitl_process import SitlStartError, start_sitl
 
-    signal.signal(signal.SIGTERM, _terminate)  # the SITL child is stopped on SIGTERM too
+    # the SITL child is stopped on SIGTERM and SIGHUP (terminal closed) too, not only on Ctrl-C
+    signal.signal(signal.SIGTERM, _terminate)
+    signal.signal(signal.SIGHUP, _terminate)
 
     log_dir = args.log or Path(tempfile.mkdtemp(prefix="quad-offboard-demo-"))
     args.log = log_dir

@@ -754,18 +754,20 @@ class FlightRunner:
 
 
 def install_signal_handlers(runner: FlightRunner) -> Callable[[], None]:
-    """SIGINT / SIGTERM -> land, confirmed, then exit 130 / 143 (never silent in offboard)."""
+    """SIGINT / SIGTERM / SIGHUP -> land, confirmed, then exit 130 / 143 / 129 (never silent in offboard).
+
+    SIGHUP is what a closed terminal or a dropped SSH session sends: the vehicle is handed back the same way.
+    """
     loop = asyncio.get_running_loop()
 
     def handler(signum: int) -> None:
         name = signal.Signals(signum).name
         if runner.stop_reason is not None:
             return
-        runner.request_stop(Trigger("signal", f"{name} received", "land"),
-                            EXIT_SIGINT if signum == signal.SIGINT else EXIT_SIGTERM)
+        runner.request_stop(Trigger("signal", f"{name} received", "land"), 128 + int(signum))
 
     installed = []
-    for sig in (signal.SIGINT, signal.SIGTERM):
+    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
         with contextlib.suppress(NotImplementedError, RuntimeError, ValueError):
             previous = signal.getsignal(sig)
             loop.add_signal_handler(sig, handler, sig)
