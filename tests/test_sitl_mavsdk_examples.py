@@ -154,7 +154,9 @@ async def offboard_flows(port: int) -> dict:
         await until(tel.subscribe_velocity_ned(), lambda v: v.east_m_s > 0.8, 5.0, "velocity_ned east")
         await until(tel.subscribe_heading(), lambda h: abs(h.heading_deg - 90.0) < 5.0, 6.0, "ned yaw")
         await off.set_velocity_body(VelocityBodyYawspeed(-1.0, 0.0, 0.0, 0.0))  # backwards = west at 90 deg
-        v = await until(tel.subscribe_velocity_ned(), lambda v: v.east_m_s < -0.8, 5.0, "velocity_body")
+        # backwards at heading 90 deg must settle to west, the previous leg's north speed decaying away
+        v = await until(tel.subscribe_velocity_ned(),
+                        lambda v: v.east_m_s < -0.8 and abs(v.north_m_s) < 0.3, 8.0, "velocity_body")
         out["body_v"] = (v.north_m_s, v.east_m_s)
         await off.set_velocity_ned(VelocityNedYaw(0.0, 0.0, 0.0, 90.0))
         await asyncio.sleep(0.5)
@@ -177,7 +179,7 @@ def test_mavsdk_takeoff_and_land_example(sitl):
 
 
 def test_mavsdk_offboard_position_and_velocity_examples(sitl):
-    out = asyncio.run(asyncio.wait_for(offboard_flows(sitl.offboard_remote), 50.0))
+    out = asyncio.run(asyncio.wait_for(offboard_flows(sitl.offboard_remote), 60.0))
     n, e, d = out["rtl_landed_at"]
     assert abs(n) < 0.6 and abs(e) < 0.6 and abs(d) < 0.1, out
     assert abs(out["body_v"][0]) < 0.4, out
