@@ -87,6 +87,15 @@ class ActuatorSetpoint:
         return actuator_to_wrench(self.controls, params)
 
 
+def _unit_quaternion(q_in) -> tuple[float, float, float, float]:
+    """*q_in* (w, x, y, z) checked finite and near unit norm, then normalised; else SetpointError."""
+    q = np.array(_finite_tuple("q", q_in, 4))
+    n = float(np.linalg.norm(q))
+    if not 0.5 < n < 1.5:
+        raise SetpointError(f"q: quaternion norm must be close to 1, got {n:.3g} for {q.tolist()}")
+    return tuple(float(v) for v in q / n)  # type: ignore[return-value]
+
+
 @dataclass(frozen=True)
 class AttitudeSetpoint:
     """SET_ATTITUDE_TARGET with attitude: ``q`` (w, x, y, z, body to NED), ``thrust`` 0..1, optional
@@ -97,11 +106,7 @@ class AttitudeSetpoint:
     body_rates: tuple[float, float, float] | None = None
 
     def __post_init__(self) -> None:
-        q = np.array(_finite_tuple("q", self.q, 4))
-        n = float(np.linalg.norm(q))
-        if not 0.5 < n < 1.5:
-            raise SetpointError(f"q: quaternion norm must be close to 1, got {n:.3g} for {q.tolist()}")
-        object.__setattr__(self, "q", tuple(float(v) for v in q / n))
+        object.__setattr__(self, "q", _unit_quaternion(self.q))
         object.__setattr__(self, "thrust", _thrust(self.thrust))
         if self.body_rates is not None:
             object.__setattr__(self, "body_rates", _rates("body_rates", self.body_rates))
@@ -118,11 +123,7 @@ class AttitudeClimbSetpoint:
     body_rates: tuple[float, float, float] | None = None
 
     def __post_init__(self) -> None:
-        q = np.array(_finite_tuple("q", self.q, 4))
-        n = float(np.linalg.norm(q))
-        if not 0.5 < n < 1.5:
-            raise SetpointError(f"q: quaternion norm must be close to 1, got {n:.3g} for {q.tolist()}")
-        object.__setattr__(self, "q", tuple(float(v) for v in q / n))
+        object.__setattr__(self, "q", _unit_quaternion(self.q))
         c = _finite("climb_rate", self.climb_rate)
         if abs(c) > MAX_SPEED_M_S:
             raise SetpointError(f"climb_rate: must be within {MAX_SPEED_M_S:g} m/s, got {c}")

@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from _fly_harness import wait_rows
 
 from quad_offboard.logs.controller_log import read_controller_log
 from quad_offboard.service.sitl_process import SitlProcess, start_sitl
@@ -145,17 +146,6 @@ def test_rates_output_flies_circle_on_the_sitl_rate_loop(sitl_factory, tmp_path)
     assert doc["rms_error_last4s_m"] < 0.005  # fixed on the same path: about 10 mm
 
 
-def _wait_rows(path: Path, rows: int, timeout: float, proc: subprocess.Popen) -> None:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if path.exists() and path.read_text().count("\n") > rows:
-            return
-        if proc.poll() is not None:
-            pytest.fail(f"fly exited early: {proc.communicate()[1][-2000:]}")
-        time.sleep(0.02)
-    pytest.fail(f"no {rows} controller-log rows within {timeout} s")
-
-
 @pytest.mark.slow
 def test_sitl_killed_mid_flight_is_detected_within_half_a_second(sitl_factory, tmp_path):
     sitl = sitl_factory("circle")
@@ -163,7 +153,7 @@ def test_sitl_killed_mid_flight_is_detected_within_half_a_second(sitl_factory, t
                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                            stdin=subprocess.DEVNULL)
     try:
-        _wait_rows(tmp_path / "log" / "controller_log.csv", 300, 60, fly)
+        wait_rows(tmp_path / "log" / "controller_log.csv", 300, 60, fly)
         t_kill = time.time()
         os.kill(sitl.proc.pid, signal.SIGKILL)
         _, err = fly.communicate(timeout=30)
@@ -194,7 +184,7 @@ def test_frozen_telemetry_makes_the_supervisor_land(sitl_factory, tmp_path):
                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                            stdin=subprocess.DEVNULL)
     try:
-        _wait_rows(tmp_path / "log" / "controller_log.csv", 300, 60, fly)
+        wait_rows(tmp_path / "log" / "controller_log.csv", 300, 60, fly)
         os.kill(sitl.proc.pid, signal.SIGSTOP)  # the autopilot freezes: no telemetry, no answers
         time.sleep(0.8)
         os.kill(sitl.proc.pid, signal.SIGCONT)
@@ -272,7 +262,7 @@ def test_demo_on_sigterm_lands_and_stops_its_sitl(tmp_path):
                              "--controller", SUPERVISED, "--log", str(log)], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL)
     try:
-        _wait_rows(log / "controller_log.csv", 200, 60, demo)
+        wait_rows(log / "controller_log.csv", 200, 60, demo)
         ready = next(line for line in (log / "fly.log").read_text().splitlines() if "link open" in line)
         port = re.search(r"udpin://127\.0\.0\.1:(\d+)", ready).group(1)
         assert _processes_with(f"--offboard-remote {port}"), "the SITL child should be running"

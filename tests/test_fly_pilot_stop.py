@@ -10,23 +10,12 @@ import json
 import signal
 import subprocess
 import sys
-import time
 
 import pytest
+from _fly_harness import wait_rows
 
 from quad_offboard.logs.controller_log import read_controller_log
 from quad_offboard.service.sitl_process import start_sitl
-
-
-def _wait_rows(path, rows: int, timeout: float, proc: subprocess.Popen) -> None:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if path.exists() and path.read_text().count("\n") > rows:
-            return
-        if proc.poll() is not None:
-            pytest.fail(f"fly exited early: {proc.communicate()[1][-2000:]}")
-        time.sleep(0.02)
-    pytest.fail(f"no {rows} controller-log rows within {timeout} s")
 
 
 @pytest.mark.slow
@@ -39,7 +28,7 @@ def test_sigint_mid_flight_is_a_pilot_stop_not_a_failsafe(tmp_path):
          "--json", str(tmp_path / "fly.json")],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL)
     try:
-        _wait_rows(log / "controller_log.csv", 200, 60, fly)
+        wait_rows(log / "controller_log.csv", 200, 60, fly)
         fly.send_signal(signal.SIGINT)
         _, err = fly.communicate(timeout=30)
     finally:
