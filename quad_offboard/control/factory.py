@@ -51,12 +51,17 @@ def mrac_config(data: dict, where: str = "controller") -> MRACConfig:
 
 
 def build_controller(preset: str | Path, estimated: VehicleParams, *, plant_kind: PlantKind = "thrust-torque",
-                     heading_rad: float = 0.0, rate_hz: float = 250.0) -> Controller:
+                     heading_rad: float = 0.0, rate_hz: float = 250.0, compiled: bool | None = None) -> Controller:
     """The controller of *preset* designed on the *estimated* vehicle parameters.
 
     *plant_kind* ``thrust-torque`` commands [F_z, M_x, M_y, M_z]; ``rates`` commands [F_z, p, q, r]
     (behind an autopilot's rate loop). The design operating point is hover at *heading_rad*; the
     controller steps at *rate_hz*.
+
+    An ``mrac`` preset is returned as its compiled twin (:class:`~quad_offboard.control.fast.
+    FastMRACController`, the same law in one compiled call per period) when *compiled* is True, or
+    None and numba is available; otherwise (``compiled=False``, ``QUAD_OFFBOARD_NO_JIT=1`` or no
+    numba) as the readable :class:`MRACController`. ``compiled=True`` without numba is an error.
     """
     name, data = load_preset(preset)
     where = str(resolve_config(preset, "controllers"))
@@ -69,4 +74,16 @@ def build_controller(preset: str | Path, estimated: VehicleParams, *, plant_kind
             raise ConfigError(f"{where}: {exc}") from exc
     cfg = mrac_config(data, where)
     plant = design_plant(estimated, plant_kind, heading_rad)
-    return MRACController(name, cfg, plant, rate_hz=rate_hz)
+    spec = MRACController(name, cfg, plant, rate_hz=rate_hz)
+    from quad_offboard.jit import JIT_AVAILABLE, jit_disabled_reason
+
+    if compiled is None:
+        compiled = JIT_AVAILABLE
+    if not compiled:
+        return spec
+    if not JIT_AVAILABLE:
+        raise ConfigError(f"the compiled controller was asked for, but {jit_disabled_reason()}; "
+                          "install numba (pip install numba) or use the plain path")
+    from quad_offboard.control.fast import FastMRACController
+
+    return FastMRACController(spec)
