@@ -107,6 +107,33 @@ def disturbance_at(events: tuple[Event, ...] | list[Event], t: float) -> Disturb
     return Disturbance(force, torque, mass, eff)
 
 
+#: Width of a row of :func:`disturbance_rows`: force_ned (3), torque_body (3), mass_factor, efficiency (4).
+N_DIST = 11
+
+
+def disturbance_rows(events: tuple[Event, ...] | list[Event], t: np.ndarray) -> np.ndarray:
+    """:func:`disturbance_at` at each of the times *t*, vectorised: an (n, 11) C-contiguous array of rows
+    [force_ned (3), torque_body (3), mass_factor, motor_efficiency (4)] (the layout the compiled truth
+    stepper :mod:`quad_offboard.vehicle.truth` reads). Same arithmetic in the same event order, so the
+    rows equal :func:`disturbance_at` exactly."""
+    t = np.asarray(t, dtype=float).reshape(-1)
+    rows = np.zeros((t.size, N_DIST))
+    rows[:, 6:] = 1.0
+    for ev in events:
+        on = t >= ev.t_s
+        if ev.kind.endswith("_pulse"):
+            on &= t < ev.t_s + ev.duration_s
+        if ev.kind in ("force_step", "force_pulse"):
+            rows[on, 0:3] += ev.value
+        elif ev.kind in ("torque_step", "torque_pulse"):
+            rows[on, 3:6] += ev.value
+        elif ev.kind == "mass_step":
+            rows[on, 6] *= ev.value[0]
+        elif ev.kind == "motor_efficiency":
+            rows[on, 6 + int(ev.value[0])] = ev.value[1]
+    return rows
+
+
 @dataclass(frozen=True)
 class Scenario:
     """A flight: the true plant, where it starts, what it is asked to do, what happens to it.

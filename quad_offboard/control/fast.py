@@ -283,12 +283,11 @@ def mrac_step(cf: np.ndarray, ci: np.ndarray, st: np.ndarray, x: np.ndarray, der
               out: np.ndarray) -> None:
     """One period of :meth:`MRACController.step` (eq. 24, 28, 35-44): reads the plant state *x* and the
     desired outputs' derivatives *derivs* (m x >= max l_i + 1), updates *st*, writes *out*."""
-    n, m, nom, nf, nr = ci[I_N], ci[I_M], ci[I_NOM], ci[I_NF], ci[I_NR]
+    n, m, nom, nr = ci[I_N], ci[I_M], ci[I_NOM], ci[I_NR]
     kd = ci[I_KD]
     adapt = ci[I_ADAPT] != 0
     bias = ci[I_BIAS] != 0
     sc = cf[ci[C_SCAL] : ci[C_SCAL] + N_SCALARS]
-    h = sc[K_H]
     x_hat = cf[ci[C_XHAT] : ci[C_XHAT] + n]
     u_hat = cf[ci[C_UHAT] : ci[C_UHAT] + m]
     c_out = cf[ci[C_COUT] : ci[C_COUT] + m * n].reshape((m, n))
@@ -296,8 +295,6 @@ def mrac_step(cf: np.ndarray, ci: np.ndarray, st: np.ndarray, x: np.ndarray, der
     xi = cf[ci[C_XI] : ci[C_XI] + m * kd].reshape((m, kd))
     theta0 = cf[ci[C_THETA0] : ci[C_THETA0] + nom * m].reshape((nom, m))
     theta = st[ci[S_THETA] : ci[S_THETA] + nom * m].reshape((nom, m))
-    psi = st[ci[S_PSI] : ci[S_PSI] + m * m].reshape((m, m))
-    lam = st[ci[S_LAM] : ci[S_LAM] + m * m].reshape((m, m))
     flags = st[ci[S_FLAGS] : ci[S_FLAGS] + 2]
     started = flags[F_STARTED] != 0.0
     wk = st[ci[S_WORK] :]
@@ -416,7 +413,7 @@ def mrac_step(cf: np.ndarray, ci: np.ndarray, st: np.ndarray, x: np.ndarray, der
 def _adapt(cf: np.ndarray, ci: np.ndarray, st: np.ndarray, wk: np.ndarray, omega: np.ndarray, e: np.ndarray,
            started: bool, diag: np.ndarray) -> bool:
     """Eq. 35-44 over the last period and the robust modifications; returns whether a bound was hit."""
-    n, m, nom, nf = ci[I_N], ci[I_M], ci[I_NOM], ci[I_NF]
+    m, nom, nf = ci[I_M], ci[I_NOM], ci[I_NF]
     sc = cf[ci[C_SCAL] : ci[C_SCAL] + N_SCALARS]
     h = sc[K_H]
     gt, gp, gl = sc[K_GT], sc[K_GP], sc[K_GL]

@@ -1,76 +1,78 @@
-"""A PX4-like inner body-rate loop for the in-process simulation of the rate plant (``--plant rates``).
+"""The in-process autopilot's body-rate loop behind ``simulate --plant rates``.
 
-Behind an autopilot the offboard controller commands [F_z, p, q, r]; the autopilot's rate PID turns
-the body-rate error into torques on the airframe. This module is that inner loop for the in-process
-simulation: a PID on body rates with the angular-acceleration gains scaled by the autopilot's
-(estimated) inertia, plus the gyroscopic feed-forward omega x J omega, producing [M_x, M_y, M_z] for
-the nonlinear eq. 5 truth. The derivative acts on the measured rate (no derivative kick), the
-integrator is clamped (anti-windup), as in PX4's ``RateControl``.
+Behind an autopilot the offboard controller commands [F_z, p, q, r]; the autopilot's rate controller
+turns the body-rate error into torques. This is that loop, and it is the SITL's: the same law
+(:mod:`quad_offboard.control.px4.rate_control`, PX4's ``RateControl`` in normalised torque, mapped to
+N m by the estimated vehicle's torque maxima), the same default gains, and the same rate. The SITL
+runs its rate loop once per control period (``control_period_s`` / ``lockstep.period_s``, 4 ms by
+default) and holds the torque over the physics sub-steps; :class:`RateLoop` does the same at
+``RateLoopGains.rate_hz`` (default 250 Hz), so ``simulate --plant rates`` and ``fly --output rates``
+against the SITL fly one autopilot (tests/test_px4lib.py checks it call for call).
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from quad_offboard.vehicle.dynamics import euler_rates_to_body_rates
+from quad_offboard.control.px4.rate_control import STATE_SIZE, RateControlGains, rate_loop_kernel
 from quad_offboard.vehicle.params import VehicleParams
 
 
 @dataclass(frozen=True)
-class RateLoopGains:
-    """Rate PID gains in angular-acceleration units (torque = J * (...)), per axis [roll, pitch, yaw].
+class RateLoopGains(RateControlGains):
+    """:class:`RateControlGains` (PX4 units, normalised torque) plus the rate the loop runs at.
 
-    ``kp`` 1/s, ``ki`` 1/s^2, ``kd`` dimensionless; ``integrator_limit`` rad/s^2 of the I term.
-    The defaults give a roll/pitch bandwidth of about 40 rad/s (yaw 6 rad/s), far above the outer
-    MRAC loop's reference-model poles at -2, as on a tuned PX4 vehicle; the integrator's zero sits
-    next to the slow closed-loop pole (ki/kp <= 1/s), so it removes steady errors without overshoot.
+    ``rate_hz``: the autopilot's rate-loop rate; between updates the torque is held (zero-order hold),
+    as the SITL holds its output over a control period. ``None``: update on every call.
     """
 
-    kp: tuple[float, float, float] = (40.0, 40.0, 6.0)
-    ki: tuple[float, float, float] = (40.0, 40.0, 1.0)
-    kd: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    integrator_limit: float = 5.0
-    #: output limits as fractions of the vehicle's [roll, pitch, yaw] torque maxima: yaw authority is
-    #: small and a saturated yaw demand would eat roll/pitch authority in the mixer (PX4 gives roll
-    #: and pitch priority the same way)
-    torque_limit_fraction: tuple[float, float, float] = (1.0, 1.0, 0.5)
+    rate_hz: float | None = 250.0
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.rate_hz is not None and not (math.isfinite(self.rate_hz) and self.rate_hz > 0):
+            raise ValueError(f"rate_hz must be positive (or None), got {self.rate_hz}")
 
 
 @dataclass
 class RateLoop:
-    """Body-rate PID stepped at the physics rate; ``torques(x_p, pqr_cmd, dt)`` -> [M_x, M_y, M_z]."""
+    """PX4 rate loop stepped from the physics loop; ``torques(x_p, pqr_cmd, dt)`` -> [M_x, M_y, M_z] N m."""
 
     params: VehicleParams
-    gains: RateLoopGains = field(default_factory=RateLoopGains)
-    _integral: np.ndarray = field(default_factory=lambda: np.zeros(3), init=False, repr=False)
-    _last_rate: np.ndarray | None = field(default=None, init=False, repr=False)
+    gains: RateControlGains = field(default_factory=RateLoopGains)
+
+    def __post_init__(self) -> None:
+        p = self.params
+        self._g = self.gains.as_array()
+        self._cut = float(self.gains.d_cutoff_hz)
+        self._tmax = np.array([p.roll_torque_max_nm, p.pitch_torque_max_nm, p.yaw_torque_max_nm])
+        rate_hz = getattr(self.gains, "rate_hz", None)
+        self._period = None if rate_hz is None else 1.0 / float(rate_hz)
+        self.state = np.zeros(STATE_SIZE)
+        self._work = np.zeros(12)
+        self._out = np.zeros(3)
+        self._since = math.inf
 
     def reset(self) -> None:
-        """Clear the integrator and the derivative memory."""
-        self._integral = np.zeros(3)
-        self._last_rate = None
-
-    def body_rates(self, x_p: np.ndarray) -> np.ndarray:
-        """Measured [p, q, r] from the 12-state x_p (the gyro of the vehicle)."""
-        return euler_rates_to_body_rates(x_p[3], x_p[4], x_p[9:12])
+        """Clear the integrator and the derivative memory; the next call updates."""
+        self.state[:] = 0.0
+        self._out[:] = 0.0
+        self._since = math.inf
 
     def torques(self, x_p: np.ndarray, pqr_cmd: np.ndarray, dt: float) -> np.ndarray:
-        """Torques for one rate-loop period *dt* from commanded body rates *pqr_cmd* (rad/s)."""
-        g = self.gains
-        omega = self.body_rates(x_p)
-        err = np.asarray(pqr_cmd, dtype=float) - omega
-        self._integral = np.clip(self._integral + np.asarray(g.ki) * err * dt, -g.integrator_limit,
-                                 g.integrator_limit)
-        d_rate = np.zeros(3) if self._last_rate is None else (omega - self._last_rate) / dt
-        self._last_rate = omega
-        alpha = np.asarray(g.kp) * err + self._integral - np.asarray(g.kd) * d_rate
-        J = np.diag([self.params.jx, self.params.jy, self.params.jz])
-        p = self.params
-        tmax = np.asarray(g.torque_limit_fraction) * np.array([p.roll_torque_max_nm, p.pitch_torque_max_nm,
-                                                               p.yaw_torque_max_nm])
-        # Like PX4: torque = J alpha + omega x J omega in the body frame. (Eq. 5 applies M / J to the
-        # Euler-angle accelerations; mapping alpha through W^-1 instead would decouple the body rates
-        # when tilted but spends the small yaw authority on it and measurably degrades hover.)
-        return np.clip(J @ alpha + np.cross(omega, J @ omega), -tmax, tmax)
+        """Torques (N m) to apply for the next *dt* seconds, from the 12-state *x_p* and the commanded body
+        rates *pqr_cmd* (rad/s). Updates the law when a rate-loop period has passed, else holds."""
+        period = self._period
+        if period is None or period <= dt:
+            rate_loop_kernel(x_p, np.asarray(pqr_cmd, dtype=np.float64), self._g, self._cut, dt, self._tmax,
+                             self.state, self._work, self._out)
+        elif self._since >= period - 1e-9:
+            rate_loop_kernel(x_p, np.asarray(pqr_cmd, dtype=np.float64), self._g, self._cut, period, self._tmax,
+                             self.state, self._work, self._out)
+            self._since = 0.0
+        if period is not None:
+            self._since += dt
+        return self._out.copy()
