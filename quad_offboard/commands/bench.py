@@ -1,19 +1,29 @@
-"""``quad-offboard bench``: the fly benchmark (real-time jitter and latency, or the rates-output circle)."""
+"""``quad-offboard bench``: the project's speed figures on this machine (compiled vs plain paths), or with
+``--fly`` / ``--rates-circle`` / ``--agreement`` the fly benchmarks of :mod:`quad_offboard.service.benchmark`."""
 
 from __future__ import annotations
 
 import argparse
 
-HELP = "benchmark fly on the bundled SITL: loop jitter and latency at 250 Hz, or --rates-circle"
+HELP = ("measure controller step, truth step, simulate, batch, lockstep and real-time fly speed on this "
+        "machine (--quick, --json FILE); --fly / --rates-circle / --agreement for the fly benchmarks")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from quad_offboard.service.benchmark import add_arguments as bench_arguments
+    from quad_offboard.perf import add_arguments as perf_arguments
+    from quad_offboard.service.benchmark import add_arguments as fly_arguments
 
-    bench_arguments(parser)
+    perf_arguments(parser)
+    fly = parser.add_argument_group("fly benchmarks (with --fly, --rates-circle or --agreement)")
+    fly.add_argument("--fly", action="store_true", help="only the real-time fly benchmark (bench/bench_fly.py)")
+    fly_arguments(fly)
 
 
 def run(args: argparse.Namespace) -> int:
-    from quad_offboard.service.benchmark import run as bench_run
+    if args.fly or args.rates_circle or args.agreement:
+        from quad_offboard.service.benchmark import run as fly_run
 
-    return bench_run(args)
+        return fly_run(args)
+    from quad_offboard.perf import run as perf_run
+
+    return perf_run(args)

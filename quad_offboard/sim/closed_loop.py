@@ -10,6 +10,13 @@ thrust scaled by the motor efficiencies -> :func:`motor_map` back to [F_z, M_x, 
 net rotor speed Omega_r of the gyroscopic term from the same rotor speeds. For the rate plant the
 commanded body rates pass through the PX4-like :class:`quad_offboard.sim.rate_loop.RateLoop` first.
 
+The truth is integrated by the compiled stepper of :mod:`quad_offboard.vehicle.truth` (issue 7), the
+same kernels as the SITL's :class:`sitl.vehicle.TruthVehicle` with ideal motors (motor_tau 0), no drag and
+no wind, and no ground: ``simulate`` is the SITL's truth, not a second copy. Events are sampled at the
+middle of each physics sub-step, as in the SITL (an event time on a sub-step boundary is then not moved
+by a rounding error in t). Without numba (or with ``QUAD_OFFBOARD_NO_JIT=1``) the same kernels run as
+plain Python, slower.
+
 A run that leaves a 100 m box or tilts beyond 80 deg is marked ``diverged`` (with the cause and the
 time, checked at the end of every controller period) and, by default, flown on to the end of the
 scenario, so a controller that loses the vehicle is still shown to stay finite (the paper's law must
@@ -29,20 +36,19 @@ import numpy as np
 from quad_offboard.control.base import Controller, ControlOutput
 from quad_offboard.logs.controller_log import TIMING_FIELDS, ControllerLogWriter, FlightRecord
 from quad_offboard.metrics import metric_spec
-from quad_offboard.scenario import Scenario, disturbance_at
+from quad_offboard.scenario import Scenario
 from quad_offboard.sim.rate_loop import RateLoop, RateLoopGains
 from quad_offboard.trajectories import Trajectory
 from quad_offboard.vehicle.dynamics import (
     INPUT_NAMES,
     OUTPUT_INDICES,
     RATE_INPUT_NAMES,
-    dynamics,
     inverse_motor_map,
     motor_map,
     net_rotor_speed,
-    rk4_step,
 )
 from quad_offboard.vehicle.params import VehicleParams, load_vehicle
+from quad_offboard.vehicle.truth import N_WIND, DisturbanceSchedule, TruthStepper, truth_substeps
 
 PlantKind = Literal["thrust-torque", "rates"]
 
@@ -59,6 +65,9 @@ class SimConfig:
     duration_s: float | None = None  # None: the scenario's duration
     rate_loop: RateLoopGains = RateLoopGains()
     stop_on_divergence: bool = False
+    #: a compiled controller on the thrust-torque plant flies the whole run as one compiled call
+    #: (:func:`quad_offboard.sim.batch.simulate_compiled`, the same loop, bit-equal); False: this loop
+    compiled_loop: bool = True
 
 
 def true_params(scenario: Scenario, estimated: VehicleParams | None = None) -> VehicleParams:
@@ -118,6 +127,21 @@ def simulate(scenario: Scenario, controller: Controller, *, estimated: VehiclePa
     if n_sub < 1 or abs(ratio - n_sub) > 1e-9:
         raise ValueError(f"physics rate {cfg.physics_hz:g} Hz must be an integer multiple of the controller "
                          f"rate {1.0 / controller.period_s:g} Hz")
+    from quad_offboard.control.fast import FastMRACController
+
+    if cfg.compiled_loop and plant_kind == "thrust-torque" and isinstance(controller, FastMRACController):
+        from quad_offboard.sim.batch import simulate_compiled
+
+        rec = simulate_compiled(scenario, controller, estimated=estimated, trajectory=trajectory,
+                                duration_s=duration, physics_hz=cfg.physics_hz,
+                                stop_on_divergence=cfg.stop_on_divergence, controller_name=controller_name)
+        if log is not None:
+            keys = list(rec.diagnostics)
+            for k in range(len(rec)):
+                out_k = ControlOutput(u=rec.u[k], y=rec.y[k], y_m=rec.y_m[k], e=rec.e[k], r=rec.r[k],
+                                      diagnostics={n: rec.diagnostics[n][k] for n in keys})
+                log.write_tick(rec.t[k], rec.x[k], rec.y_d[k], out_k, {n: rec.timing[n][k] for n in rec.timing})
+        return rec
     dt = 1.0 / cfg.physics_hz
     n_ticks = int(math.floor(duration / controller.period_s + 1e-9)) + 1
     rate_loop = RateLoop(estimated, cfg.rate_loop) if plant_kind == "rates" else None
@@ -130,7 +154,14 @@ def simulate(scenario: Scenario, controller: Controller, *, estimated: VehiclePa
     rec_t, rec_x, rec_yd, outs, timing = [], [], [], [], []
     reason = divergence(x)
     diverged_at = 0.0 if reason is not None else None
-    mass_factor, p_true = 1.0, truth0
+    # the shared truth (quad_offboard.vehicle.truth): ideal motors, no drag, no wind, no ground guard
+    stepper = TruthStepper(truth0)
+    tc, work, rotor_speeds = stepper.tc, stepper.out, np.zeros(4)
+    schedule = DisturbanceSchedule(scenario.events)
+    no_dist = schedule.rows(np.zeros(1)) if not scenario.events else None
+    no_wind = np.zeros((1, N_WIND))
+    sub_mid = np.arange(n_sub) + 0.5
+    x = np.ascontiguousarray(x, dtype=float)
     for k in range(0 if reason is not None and (cfg.stop_on_divergence or not np.all(np.isfinite(x)))
                    else n_ticks):
         t = k * n_sub / cfg.physics_hz
@@ -149,24 +180,18 @@ def simulate(scenario: Scenario, controller: Controller, *, estimated: VehiclePa
             log.write_tick(t, x, ref.y_d, out, tick_timing)
         if k == n_ticks - 1:
             break
-        u_cmd = np.asarray(out.u, dtype=float)
-        for j in range(n_sub):
-            tj = (k * n_sub + j) / cfg.physics_hz
-            dist = disturbance_at(scenario.events, tj)
-            if dist.mass_factor != mass_factor:
-                mass_factor, p_true = dist.mass_factor, truth0.scaled(dist.mass_factor, 1.0)
-            if rate_loop is not None:
-                u_tt = np.concatenate([[u_cmd[0]], rate_loop.torques(x, u_cmd[1:4], dt)])
-            else:
-                u_tt = u_cmd
-            u_act, omega_r = actuate(u_tt, p_true, dist.motor_efficiency)
-            force, torque = dist.force_ned, dist.torque_body
-
-            def f(s: np.ndarray, u_act=u_act, omega_r=omega_r, force=force, torque=torque,
-                  p_true=p_true) -> np.ndarray:
-                return dynamics(s, u_act, p_true, omega_r, force, torque)
-
-            x = rk4_step(f, x, dt)
+        u_cmd = np.ascontiguousarray(out.u, dtype=float)
+        # the events of this tick's sub-steps (one cached row when nothing changes within the tick)
+        rows = schedule.rows((k * n_sub + sub_mid) / cfg.physics_hz) if scenario.events else no_dist
+        if rate_loop is None:
+            # one compiled call for the whole controller period (u held: zero-order hold)
+            truth_substeps(tc, x, rotor_speeds, u_cmd, rows, no_wind, dt, n_sub, work)
+        else:
+            for j in range(n_sub):
+                # the rate loop (its own rate, torques held in between) is called every sub-step
+                u_tt = np.concatenate([u_cmd[:1], rate_loop.torques(x, u_cmd[1:4], dt, u_cmd[0])])
+                truth_substeps(tc, x, rotor_speeds, u_tt, rows if rows.shape[0] == 1 else rows[j:j + 1],
+                               no_wind, dt, 1, work)
         now = divergence(x)  # once per tick: a non-finite state stays non-finite
         if now is not None and reason is None:
             reason, diverged_at = now, (k + 1) * n_sub / cfg.physics_hz

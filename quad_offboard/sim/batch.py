@@ -1,0 +1,399 @@
+"""Many closed loops at once: N vehicles (scenario x preset x parameter draw) stepped together in one
+process, in parallel over the cores, each with its own controller state.
+
+Each vehicle is the loop of :func:`quad_offboard.sim.closed_loop.simulate` (thrust-torque plant): the
+compiled controller step (:func:`quad_offboard.control.fast.mrac_step`, the twin of the readable
+:class:`~quad_offboard.control.mrac.MRACController`) at the controller rate, the shared compiled truth
+(:func:`quad_offboard.vehicle.truth.truth_substeps`, eq. 4-5 with saturation, motor lag, efficiencies and
+scripted events) at the physics rate. The whole flight of every vehicle runs inside one compiled
+function; ``numba.prange`` spreads the vehicles over the cores (one level of parallelism: the kernels
+inside are single-threaded, so a campaign runs one such process per machine, or one per worker with
+``NUMBA_NUM_THREADS=1``).
+
+What is precomputed in Python, once per distinct item: the desired outputs and their derivatives of each
+trajectory at every tick (eq. 24 needs up to the snap), the event rows of each scenario at every physics
+sub-step, the controller design of each (preset, heading). Per vehicle the parameter draw sets the true
+plant (mass and inertia scales, motor lag, a steady force, rotor efficiencies).
+
+Results: the path metrics of :mod:`quad_offboard.metrics` computed on the fly (RMS of the horizontal
+error and of the altitude error over the last 4 s, maximum horizontal error) and the divergence cause
+and time, for any N without storing traces; with ``record=True`` the full per-tick record of every
+vehicle as a :class:`~quad_offboard.logs.controller_log.FlightRecord`, identical in form to
+``simulate``'s (``simulate`` itself uses this path for a compiled controller).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from quad_offboard.control.fast import DIAGNOSTIC_NAMES, N_DIAG, FastMRACController, mrac_step
+from quad_offboard.jit import JIT_AVAILABLE, njit, prange
+from quad_offboard.logs.controller_log import TIMING_FIELDS, FlightRecord
+from quad_offboard.metrics import LAST_WINDOW_S, metric_spec
+from quad_offboard.scenario import Scenario, disturbance_rows, load_scenario
+from quad_offboard.vehicle.dynamics import INPUT_NAMES, OUTPUT_INDICES
+from quad_offboard.vehicle.params import VehicleParams, load_vehicle
+from quad_offboard.vehicle.truth import D_EFF, D_FORCE, N_OUT, N_WIND, truth_constants, truth_substeps
+
+#: Divergence causes (codes of the compiled loop), as :func:`quad_offboard.sim.closed_loop.divergence`.
+CAUSES = (None, "non-finite state", "position beyond 100 m", "tilt beyond 80 deg")
+MAX_POSITION_M = 100.0
+COS_MAX_TILT = math.cos(math.radians(80.0))
+# columns of the per-vehicle result row
+R_SUM_EH2, R_SUM_EZ2, R_N_LAST, R_MAX_EH, R_CAUSE, R_T_DIV, R_TICKS, R_NONFINITE_AT = range(8)
+N_RES = 8
+
+
+@dataclass(frozen=True)
+class Draw:
+    """One vehicle's departure from its scenario's truth (a parameter draw of a campaign).
+
+    ``mass_scale`` / ``inertia_scale`` replace the scenario's truth scales when given; ``motor_tau_s``
+    is a first-order motor lag (0: ideal, as ``simulate``); ``force_ned`` a steady external force (N)
+    from ``force_from_s``; ``rotor_efficiency`` scales each rotor's thrust from ``efficiency_from_s``.
+    """
+
+    mass_scale: float | None = None
+    inertia_scale: float | None = None
+    motor_tau_s: float = 0.0
+    force_ned: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    force_from_s: float = 0.0
+    rotor_efficiency: tuple[float, float, float, float] = (1.0, 1.0, 1.0, 1.0)
+    efficiency_from_s: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name in ("mass_scale", "inertia_scale"):
+            v = getattr(self, name)
+            if v is not None and not v > 0:
+                raise ValueError(f"{name} must be positive, got {v}")
+        if self.motor_tau_s < 0:
+            raise ValueError(f"motor_tau_s must be >= 0, got {self.motor_tau_s}")
+        if any(not 0 < e <= 1.5 for e in self.rotor_efficiency):
+            raise ValueError(f"rotor_efficiency entries must be in (0, 1.5], got {self.rotor_efficiency}")
+
+
+@dataclass(frozen=True)
+class BatchJob:
+    """One vehicle of a batch: a scenario (name or object), a controller preset and a draw."""
+
+    scenario: str | Scenario
+    preset: str = "recommended"
+    draw: Draw = field(default_factory=Draw)
+    tag: Any = None
+    #: a trajectory object instead of the scenario's own (as ``simulate(trajectory=...)``)
+    trajectory: Any = None
+
+
+@dataclass
+class BatchResult:
+    """What one vehicle flew: metrics (None where undefined, as :mod:`quad_offboard.metrics`)."""
+
+    job: BatchJob
+    rms_error_last4s_m: float | None
+    altitude_rms_last4s_m: float | None
+    max_error_m: float | None
+    diverged: bool
+    divergence: str | None
+    diverged_at_s: float | None
+    record: FlightRecord | None = None
+
+    def as_dict(self) -> dict[str, Any]:
+        sc = self.job.scenario
+        return {"scenario": sc if isinstance(sc, str) else sc.name, "preset": self.job.preset,
+                **{k: getattr(self.job.draw, k) for k in self.job.draw.__dataclass_fields__},
+                "rms_error_last4s_m": self.rms_error_last4s_m, "altitude_rms_last4s_m": self.altitude_rms_last4s_m,
+                "max_error_m": self.max_error_m, "diverged": self.diverged, "divergence": self.divergence,
+                "diverged_at_s": self.diverged_at_s}
+
+
+@njit(cache=True)
+def _divergence_code(x: np.ndarray) -> int:
+    for j in range(12):
+        if not math.isfinite(x[j]):
+            return 1
+    for j in range(3):
+        if abs(x[j]) > MAX_POSITION_M:
+            return 2
+    if math.cos(x[3]) * math.cos(x[4]) < COS_MAX_TILT:
+        return 3
+    return 0
+
+
+@njit(cache=True)
+def fly_one(cf, ci, st, tc, x, rotors, derivs, dist, n_ticks, n_sub, physics_hz, stop_on_divergence,
+            t_last_from, ctrl_out, truth_out, res, rec_x, rec_out, record):
+    """One vehicle's whole flight (the loop of ``simulate``), in place; see the module docstring.
+
+    *derivs* (n_ticks, m, kd) desired outputs' derivatives per tick; *dist* (n_ticks * n_sub or 1, 11)
+    event rows per sub-step; *res* the result row; with *record* every tick's state and controller
+    output go to *rec_x* (n_ticks, 12) and *rec_out* (n_ticks, len(ctrl_out)).
+    """
+    m = derivs.shape[1]
+    dt = 1.0 / physics_hz
+    no_wind = np.zeros((1, N_WIND))
+    for j in range(N_RES):
+        res[j] = 0.0
+    res[R_T_DIV] = -1.0
+    res[R_NONFINITE_AT] = -1.0
+    cause = _divergence_code(x)
+    if cause != 0:
+        res[R_CAUSE] = cause
+        res[R_T_DIV] = 0.0
+        if stop_on_divergence or cause == 1:
+            return
+    nd = dist.shape[0]
+    for k in range(n_ticks):
+        t = (k * n_sub) / physics_hz  # as simulate's clock, so both sample the same instants
+        mrac_step(cf, ci, st, x, derivs[k], ctrl_out)
+        if record:
+            for j in range(12):
+                rec_x[k, j] = x[j]
+            for j in range(ctrl_out.shape[0]):
+                rec_out[k, j] = ctrl_out[j]
+        res[R_TICKS] = k + 1
+        # horizontal and altitude error against y_d = [z, y, x, psi]
+        d = derivs[k]
+        ex, ey, ez = x[0] - d[2, 0], x[1] - d[1, 0], x[2] - d[0, 0]
+        eh = math.sqrt(ex * ex + ey * ey)
+        if eh > res[R_MAX_EH] or not math.isfinite(eh):
+            res[R_MAX_EH] = eh
+        if t > t_last_from:
+            res[R_SUM_EH2] += eh * eh
+            res[R_SUM_EZ2] += ez * ez
+            res[R_N_LAST] += 1.0
+        if k == n_ticks - 1:
+            break
+        rows = dist[k * n_sub : (k + 1) * n_sub] if nd > 1 else dist[0:1]
+        truth_substeps(tc, x, rotors, ctrl_out[0:m], rows, no_wind, dt, n_sub, truth_out)
+        now = _divergence_code(x)
+        if now != 0 and res[R_CAUSE] == 0:
+            res[R_CAUSE] = now
+            res[R_T_DIV] = ((k + 1) * n_sub) / physics_hz
+        if now == 1 or (res[R_CAUSE] != 0 and stop_on_divergence):
+            if now == 1:
+                res[R_NONFINITE_AT] = ((k + 1) * n_sub) / physics_hz
+            break
+
+
+@njit(parallel=True, cache=True)
+def _fly_all(CF, CI, ST, TC, X, ROT, DERIVS, traj_of, DIST, dist_of, n_ticks, n_sub, physics_hz,
+             stop_on_divergence, t_last_from, COUT, TOUT, RES, REC_X, REC_OUT, record):
+    n = CF.shape[0]
+    for v in prange(n):
+        rv = v * int(record)  # the record arrays have one row when nothing is recorded
+        fly_one(CF[v], CI[v], ST[v], TC[v], X[v], ROT[v], DERIVS[traj_of[v]], DIST[dist_of[v]], n_ticks,
+                n_sub, physics_hz, stop_on_divergence, t_last_from, COUT[v], TOUT[v], RES[v], REC_X[rv],
+                REC_OUT[rv], record)
+
+
+def _scenario(s: str | Scenario) -> Scenario:
+    return load_scenario(s) if isinstance(s, str) else s
+
+
+def reference_table(traj, n_ticks: int, n_sub: int, physics_hz: float, kd: int = 5) -> np.ndarray:
+    """(n_ticks, 4, kd) desired outputs and derivatives of *traj* at every controller tick."""
+    out = np.zeros((n_ticks, 4, kd))
+    for k in range(n_ticks):
+        d = np.asarray(traj.sample(k * n_sub / physics_hz).derivs, dtype=float)
+        out[k, :, : min(kd, d.shape[1])] = d[:, :kd]
+    return out
+
+
+def run_batch(jobs: list[BatchJob], *, rate_hz: float = 250.0, physics_hz: float = 1000.0,
+              duration_s: float | None = None, record: bool = False, stop_on_divergence: bool = False,
+              estimated: VehicleParams | None = None,
+              controllers: list[FastMRACController] | None = None) -> tuple[list[BatchResult], dict[str, float]]:
+    """Fly every job (thrust-torque plant) and return (results in job order, timing figures).
+
+    All jobs share the duration (*duration_s*, default the longest scenario's) and the rates. The
+    timing dictionary has ``prepare_s`` (designs, references, events) and ``loop_s`` (the compiled
+    flights) and ``vehicle_seconds_per_s``. *controllers* (one per job) may be given to fly controllers
+    built elsewhere, e.g. by ``simulate``.
+    """
+    from quad_offboard.control.factory import build_controller
+
+    if not JIT_AVAILABLE:
+        raise RuntimeError("the batch runner needs the compiled path (numba); install numba or use simulate")
+    if not jobs:
+        return [], {"prepare_s": 0.0, "loop_s": 0.0, "vehicle_seconds_per_s": 0.0}
+    t0 = time.perf_counter()
+    scenarios = [_scenario(j.scenario) for j in jobs]
+    duration = float(duration_s if duration_s is not None else max(s.duration_s for s in scenarios))
+    period = 1.0 / rate_hz
+    ratio = physics_hz * period
+    n_sub = int(round(ratio))
+    if n_sub < 1 or abs(ratio - n_sub) > 1e-9:
+        raise ValueError(f"physics rate {physics_hz:g} Hz must be an integer multiple of the controller rate "
+                         f"{rate_hz:g} Hz")
+    n_ticks = int(math.floor(duration / period + 1e-9)) + 1
+
+    # controllers: one design per (preset, heading, vehicle file), copied per vehicle
+    ctrls: list[FastMRACController] = []
+    cache: dict[tuple, FastMRACController] = {}
+    for i, (job, sc) in enumerate(zip(jobs, scenarios)):
+        if controllers is not None:
+            ctrls.append(controllers[i])
+            continue
+        key = (job.preset, sc.heading_deg, sc.truth.vehicle)
+        if key not in cache:
+            est = estimated if estimated is not None else load_vehicle(sc.truth.vehicle)
+            c = build_controller(job.preset, est, heading_rad=math.radians(sc.heading_deg), rate_hz=rate_hz,
+                                 compiled=True)
+            if not isinstance(c, FastMRACController):
+                raise ValueError(f"preset {job.preset!r}: the batch runner flies the MRAC presets "
+                                 "(the pid baseline runs in simulate)")
+            if c.plant.kind != "thrust-torque":
+                raise ValueError("the batch runner flies the thrust-torque plant")
+            cache[key] = c
+        ctrls.append(cache[key])
+    n = len(jobs)
+    ncf = max(c.cf.size for c in ctrls)
+    nci = max(c.ci.size for c in ctrls)
+    nst = max(c.st.size for c in ctrls)
+    m = 4
+    n_out = 5 * m + N_DIAG
+    CF = np.zeros((n, ncf))
+    CI = np.zeros((n, nci), dtype=np.int64)
+    ST = np.zeros((n, nst))
+    X = np.zeros((n, 12))
+    for v, (c, sc) in enumerate(zip(ctrls, scenarios)):
+        CF[v, : c.cf.size] = c.cf
+        CI[v, : c.ci.size] = c.ci
+        x0 = sc.initial_state.as_state()
+        X[v] = x0
+        c.reset(0.0, x0)
+        ST[v, : c.st.size] = c.st
+
+    # references per distinct trajectory, events per distinct (scenario events, draw)
+    traj_ids: dict[int, int] = {}
+    tables = []
+    traj_of = np.zeros(n, dtype=np.int64)
+    for v, sc in enumerate(scenarios):
+        job = jobs[v]
+        key = id(job.trajectory) if job.trajectory is not None else (
+            id(sc) if not isinstance(job.scenario, str) else hash(job.scenario))
+        if key not in traj_ids:
+            traj_ids[key] = len(tables)
+            traj = job.trajectory if job.trajectory is not None else sc.trajectory()
+            tables.append(reference_table(traj, n_ticks, n_sub, physics_hz))
+        traj_of[v] = traj_ids[key]
+    DERIVS = np.ascontiguousarray(np.stack(tables))
+    # events at the middle of each physics sub-step, as simulate and the SITL sample them
+    t_sub = (np.arange((n_ticks - 1) * n_sub if n_ticks > 1 else 1) + 0.5) / physics_hz
+    dist_ids: dict[tuple, int] = {}
+    dist_tables = []
+    dist_of = np.zeros(n, dtype=np.int64)
+    for v, (job, sc) in enumerate(zip(jobs, scenarios)):
+        d = job.draw
+        key = (traj_of[v], tuple(sc.events), d.force_ned, d.force_from_s, d.rotor_efficiency, d.efficiency_from_s)
+        if key not in dist_ids:
+            rows = disturbance_rows(sc.events, t_sub)
+            on = t_sub >= d.force_from_s
+            rows[on, D_FORCE : D_FORCE + 3] += np.asarray(d.force_ned, dtype=float)
+            on = t_sub >= d.efficiency_from_s
+            rows[on, D_EFF : D_EFF + 4] *= np.asarray(d.rotor_efficiency, dtype=float)
+            dist_ids[key] = len(dist_tables)
+            dist_tables.append(rows)
+        dist_of[v] = dist_ids[key]
+    DIST = np.ascontiguousarray(np.stack(dist_tables))
+
+    TC = np.zeros((n, truth_constants(load_vehicle(scenarios[0].truth.vehicle)).size))
+    params_cache: dict[str, VehicleParams] = {}
+    for v, (job, sc) in enumerate(zip(jobs, scenarios)):
+        base = estimated if estimated is not None else params_cache.setdefault(
+            sc.truth.vehicle, load_vehicle(sc.truth.vehicle))
+        d = job.draw
+        ms = sc.truth.mass_scale if d.mass_scale is None else d.mass_scale
+        js = sc.truth.inertia_scale if d.inertia_scale is None else d.inertia_scale
+        TC[v] = truth_constants(base.scaled(ms, js), d.motor_tau_s)
+    ROT = np.zeros((n, 4))
+    COUT = np.zeros((n, n_out))
+    TOUT = np.zeros((n, N_OUT))
+    RES = np.zeros((n, N_RES))
+    REC_X = np.zeros((n if record else 1, n_ticks if record else 1, 12))
+    REC_OUT = np.zeros((n if record else 1, n_ticks if record else 1, n_out))
+    t_end = ((n_ticks - 1) * n_sub) / physics_hz
+    t_last_from = t_end - LAST_WINDOW_S if t_end >= LAST_WINDOW_S else math.inf
+    t1 = time.perf_counter()
+    _fly_all(CF, CI, ST, TC, X, ROT, DERIVS, traj_of, DIST, dist_of, n_ticks, n_sub, physics_hz,
+             stop_on_divergence, t_last_from, COUT, TOUT, RES, REC_X, REC_OUT, record)
+    t2 = time.perf_counter()
+    # the live controller objects follow the flown state (theta, psi ... after the flight)
+    for v, c in enumerate(ctrls):
+        if controllers is not None:
+            c.st[:] = ST[v, : c.st.size]
+
+    results = []
+    for v, (job, sc) in enumerate(zip(jobs, scenarios)):
+        r = RES[v]
+        ticks = int(r[R_TICKS])
+        complete = ticks == n_ticks and r[R_NONFINITE_AT] < 0
+        nl = r[R_N_LAST]
+        cause = CAUSES[int(r[R_CAUSE])]
+        rec = None
+        if record:
+            rec = _flight_record(sc, ctrls[v], job.preset, physics_hz, duration, n_sub, REC_X[v, :ticks],
+                                 REC_OUT[v, :ticks], DERIVS[traj_of[v], :ticks, :, 0], cause,
+                                 None if r[R_T_DIV] < 0 else float(r[R_T_DIV]), r[R_NONFINITE_AT],
+                                 (t2 - t1) / max(1, ticks) * 1e3)
+        results.append(BatchResult(
+            job=job,
+            rms_error_last4s_m=float(math.sqrt(r[R_SUM_EH2] / nl)) if complete and nl > 0 else None,
+            altitude_rms_last4s_m=float(math.sqrt(r[R_SUM_EZ2] / nl)) if complete and nl > 0 else None,
+            max_error_m=float(r[R_MAX_EH]) if ticks else None,
+            diverged=cause is not None, divergence=cause,
+            diverged_at_s=None if r[R_T_DIV] < 0 else float(r[R_T_DIV]), record=rec))
+    timing = {"prepare_s": t1 - t0, "loop_s": t2 - t1,
+              "vehicle_seconds_per_s": n * duration / (t2 - t1) if t2 > t1 else math.inf,
+              "vehicles": n, "duration_s": duration}
+    return results, timing
+
+
+def _flight_record(sc: Scenario, ctrl: FastMRACController, name: str, physics_hz: float, duration: float,
+                   n_sub: int, x: np.ndarray, out: np.ndarray, y_d: np.ndarray, cause: str | None,
+                   diverged_at: float | None, nonfinite_at: float, compute_ms: float) -> FlightRecord:
+    """The :class:`FlightRecord` of one recorded vehicle, as ``simulate`` assembles it."""
+    n = x.shape[0]
+    m = 4
+    period = n_sub / physics_hz
+    if nonfinite_at >= 0 and cause != "non-finite state":
+        cause = f"{cause}, then non-finite state at t = {nonfinite_at:.3f} s"
+    adapt = bool(ctrl.config.adapt)
+    names = DIAGNOSTIC_NAMES if adapt else ("theta_dev_norm", "alarm")
+    diagnostics = {k: out[:, 5 * m + DIAGNOSTIC_NAMES.index(k)].copy() for k in sorted(names)}
+    timing = {k: np.full(n, math.nan) for k in TIMING_FIELDS}
+    timing["loop_dt_ms"] = np.full(n, period * 1e3)
+    timing["compute_ms"] = np.full(n, compute_ms)
+    meta = {
+        "source": "simulate", "scenario": sc.name, "controller": name, "plant_kind": "thrust-torque",
+        "rate_hz": 1.0 / period, "physics_hz": physics_hz, "duration_s": duration,
+        "input_names": list(INPUT_NAMES), "metric_spec": metric_spec(sc).as_dict(),
+    }
+    t = np.arange(n) * n_sub / physics_hz
+    return FlightRecord(
+        meta=meta, t=t, x=x.copy(), y=x[:, list(OUTPUT_INDICES)].copy(), y_m=out[:, 2 * m : 3 * m].copy(),
+        y_d=np.ascontiguousarray(y_d), e=out[:, 3 * m : 4 * m].copy(), r=out[:, 4 * m : 5 * m].copy(),
+        u=out[:, 0:m].copy(), diagnostics=diagnostics, timing=timing,
+        summary={"diverged": cause is not None, "divergence": cause, "diverged_at_s": diverged_at,
+                 "t_end_s": float(t[-1]) if n else 0.0},
+    )
+
+
+def simulate_compiled(scenario: Scenario, controller: FastMRACController, *, estimated: VehicleParams | None,
+                      trajectory, duration_s: float, physics_hz: float, stop_on_divergence: bool,
+                      controller_name: str | None) -> FlightRecord:
+    """``simulate`` of one vehicle with a compiled controller on the thrust-torque plant: the same loop
+    as :func:`quad_offboard.sim.closed_loop.simulate`, run as one compiled call (a batch of one)."""
+    job = BatchJob(scenario=scenario, preset=controller_name or controller.name, trajectory=trajectory)
+    results, timing = run_batch([job], rate_hz=1.0 / controller.period_s, physics_hz=physics_hz,
+                                duration_s=duration_s, record=True, stop_on_divergence=stop_on_divergence,
+                                estimated=estimated, controllers=[controller])
+    rec = results[0].record
+    assert rec is not None
+    rec.summary["loop_wall_s"] = timing["loop_s"]
+    return rec
