@@ -10,11 +10,17 @@ Per physics sub-step (``physics_rate_hz``) the commanded wrench u = [F_z, M_x, M
 4. eq. 5 (:func:`quad_offboard.vehicle.dynamics`) with the gyroscopic term of the net rotor speed
    (:func:`quad_offboard.vehicle.net_rotor_speed`), aerodynamic drag on the air-relative velocity
    (mean wind plus Dryden gusts, :mod:`sitl.wind`), the scripted forces and torques and payload mass
-   steps (:func:`quad_offboard.scenario.disturbance_at`), integrated by
-   :func:`quad_offboard.vehicle.rk4_step`;
+   steps (:func:`quad_offboard.scenario.disturbance_at`), integrated by RK4 (as
+   :func:`quad_offboard.vehicle.rk4_step`);
 5. ground contact at z = 0 (local NED, z down): the vehicle rests on the ground until the thrust
    exceeds its weight, never falls through, and reports ``landed``; a touchdown that is too fast or too
    tilted, or a near-ground tilt beyond ``crash_tilt_deg``, is a crash (``crashed``, ``crash_reason``).
+
+Steps 1-4 are the compiled truth stepper of :mod:`quad_offboard.vehicle.truth` (issue 7), the same
+kernels ``quad_offboard simulate`` integrates (there with ideal motors, no drag and no wind). A step call
+runs them once for all its sub-steps while the vehicle is airborne above ``crash_tilt_height_m``; on the
+ground, held, crashed or near the ground each sub-step goes through the same kernels one by one so that
+step 5 is checked after every sub-step.
 
 Sensor noise and telemetry latency are applied in :meth:`TruthVehicle.measurement`.
 """
@@ -31,15 +37,19 @@ from scipy.spatial.transform import Rotation
 
 from quad_offboard.config import ConfigError, build_dataclass
 from quad_offboard.scenario import Disturbance, Event, TruthSpec, disturbance_at
-from quad_offboard.vehicle import (
-    VehicleParams,
-    dynamics,
-    euler_rates_to_body_rates,
-    inverse_motor_map,
-    motor_map,
-    net_rotor_speed,
-    rk4_step,
-    rotation_matrix,
+from quad_offboard.vehicle import VehicleParams, euler_rates_to_body_rates, rotation_matrix
+from quad_offboard.vehicle.truth import (
+    OUT_ACCEL,
+    OUT_U,
+    OUT_XNEW,
+    DisturbanceSchedule,
+    TruthStepper,
+    no_disturbance_row,
+    truth_derivative,
+    truth_motor_command,
+    truth_motor_step,
+    truth_rk4,
+    truth_substeps,
 )
 from sitl.wind import DrydenWind, WindConfig
 
@@ -199,8 +209,19 @@ class TruthVehicle:
         self._rng = np.random.default_rng(noise_seed)
         self.substep_s = 1.0 / self.config.physics_rate_hz
         self._wind = DrydenWind(self.config.wind, self.substep_s, np.random.default_rng(wind_seed))
-        self._mass_cache: dict[float, VehicleParams] = {1.0: self.params}
         self._no_disturbance = Disturbance(np.zeros(3), np.zeros(3), 1.0, np.ones(4))
+        # the compiled truth (eq. 4 + lag + eq. 5 + drag, RK4); its z guard hands the sub-steps that end
+        # within crash_tilt_height_m of the ground back to the per-sub-step ground and crash logic
+        self._stepper = TruthStepper(self.params, self.config.motor_tau_s, self.config.drag,
+                                     z_guard=-self.config.ground.crash_tilt_height_m)
+        self._tc, self._work = self._stepper.tc, self._stepper.out
+        self._u_view = self._work[OUT_U:OUT_U + 4]
+        self._xdot = np.zeros(12)
+        self._schedule = DisturbanceSchedule(self.events)
+        self._no_dist_rows = no_disturbance_row()
+        # without gusts the wind is its constant mean: one row the kernels broadcast
+        self._still_wind = None if self.config.wind.gusty else np.ascontiguousarray(
+            np.asarray(self.config.wind.mean_ned_m_s, dtype=float).reshape(1, 3))
         self.t = 0.0
         self.x = np.zeros(12)
         self.rotor_speeds = np.zeros(4)
@@ -263,76 +284,66 @@ class TruthVehicle:
             return self._no_disturbance
         return disturbance_at(self.events, (self.t if t is None else t) - self.events_t0)
 
-    def _params_for(self, mass_factor: float) -> VehicleParams:
-        p = self._mass_cache.get(mass_factor)
-        if p is None:
-            p = dataclasses.replace(self.params, mass_kg=self.params.mass_kg * mass_factor)
-            self._mass_cache[mass_factor] = p
-        return p
-
-    def _drag(self, x: np.ndarray, wind: np.ndarray) -> tuple[np.ndarray | None, np.ndarray | None]:
-        d = self.config.drag
-        force = torque = None
-        if d.translational:
-            R = rotation_matrix(x[3], x[4], x[5])
-            v_b = R.T @ (x[6:9] - wind)
-            f_b = -np.asarray(d.linear_n_s_m) * v_b - np.asarray(d.quadratic_n_s2_m2) * np.abs(v_b) * v_b
-            force = R @ f_b
-        if any(d.angular_nm_s_rad):
-            pqr = euler_rates_to_body_rates(x[3], x[4], x[9:12])
-            torque = -np.asarray(d.angular_nm_s_rad) * pqr
-        return force, torque
-
-    def _derivative(self, x: np.ndarray, u: np.ndarray, p: VehicleParams, omega_r: float,
-                    dist: Disturbance, wind: np.ndarray) -> np.ndarray:
-        force, torque = self._drag(x, wind)
-        f_ext = dist.force_ned if force is None else dist.force_ned + force
-        t_ext = dist.torque_body if torque is None else dist.torque_body + torque
-        return dynamics(x, u, p, omega_r=omega_r, force_ned=f_ext, torque_body=t_ext)
+    def _dist_rows(self, t_start: float, h: float, n: int) -> np.ndarray:
+        """Disturbance rows (quad_offboard.vehicle.truth layout) for the n sub-steps from *t_start*."""
+        if self.events_t0 is None or not self.events:
+            return self._no_dist_rows
+        # events are sampled at the middle of the sub-step, so an event time that falls on a
+        # sub-step boundary is not moved by a rounding error in t
+        t = t_start + (np.arange(n) + 0.5) * h
+        return self._schedule.rows(t - self.events_t0)
 
     def step(self, dt: float, u_cmd: np.ndarray) -> None:
         """Advance the truth by *dt* seconds with the wrench *u_cmd* = [F_z, M_x, M_y, M_z] commanded
         (held over dt, integrated in sub-steps of at most 1 / physics_rate_hz)."""
-        u_cmd = np.asarray(u_cmd, dtype=float)
+        u_cmd = np.ascontiguousarray(u_cmd, dtype=float)
         if u_cmd.shape != (4,) or not np.all(np.isfinite(u_cmd)):
             raise ValueError(f"u_cmd must be 4 finite numbers [F_z, M_x, M_y, M_z], got {u_cmd.tolist()}")
         if not dt > 0:
             raise ValueError(f"dt must be positive, got {dt}")
         n = max(1, int(math.ceil(dt * self.config.physics_rate_hz - 1e-9)))
         h = dt / n
-        w_cmd = inverse_motor_map(u_cmd, self.params, saturate=True)
-        tau = self.config.motor_tau_s
-        alpha = 1.0 - math.exp(-h / tau) if tau > 0 else 1.0
         t_start = self.t
-        for i in range(n):
-            self.rotor_speeds = self.rotor_speeds + alpha * (w_cmd - self.rotor_speeds)
-            # events are sampled at the middle of the sub-step, so an event time that falls on a
-            # sub-step boundary is not moved by a rounding error in t
-            dist = self.disturbance(t_start + (i + 0.5) * h)
-            p = self._params_for(dist.mass_factor)
-            u = motor_map(self.rotor_speeds * np.sqrt(dist.motor_efficiency), p)
-            omega_r = net_rotor_speed(self.rotor_speeds)
-            wind = self._wind.step()
-            self.u_applied = u
-            if not (self.held or self.crashed):
-                self._integrate(h, u, p, omega_r, dist, wind)
-            else:
-                self._accel_ned = np.zeros(3)
-            self.t = t_start + (i + 1) * h
-            self.steps += 1
+        dist_rows = self._dist_rows(t_start, h, n)
+        # the wind advances every sub-step whatever the vehicle does (its stream must not depend on it)
+        wind_rows = self._still_wind if self._still_wind is not None else self._wind.sample(n)
+        done = 0
+        if not (self.held or self.crashed or self.landed):
+            # airborne: one compiled call; it stops before a sub-step that would end near the ground
+            x, w = self.x.copy(), self.rotor_speeds.copy()
+            done = truth_substeps(self._tc, x, w, u_cmd, dist_rows, wind_rows, h, n, self._work)
+            if done:
+                self.x, self.rotor_speeds = x, w
+                self.u_applied = self._u_view.copy()
+                self._accel_ned = self._work[OUT_ACCEL:OUT_ACCEL + 3].copy()
+                self.steps += done
+        else:
+            truth_motor_command(self._tc, u_cmd, self._work)  # inverse of eq. 4, saturated
+        if done < n:
+            self.rotor_speeds = self.rotor_speeds.copy()  # updated in place below; snapshots hold copies
+            for i in range(done, n):
+                self._substep(h, dist_rows[i if dist_rows.shape[0] > 1 else 0],
+                              wind_rows[i if wind_rows.shape[0] > 1 else 0])
+                self.steps += 1
+        self.t = t_start + n * h
         self._record()
 
-    def _integrate(self, h: float, u: np.ndarray, p: VehicleParams, omega_r: float,
-                   dist: Disturbance, wind: np.ndarray) -> None:
-        def f(x: np.ndarray) -> np.ndarray:
-            return self._derivative(x, u, p, omega_r, dist, wind)
-
-        if self.landed and f(self.x)[8] >= 0.0:
-            # resting on the ground: the ground carries the weight until the thrust exceeds it
+    def _substep(self, h: float, dist_row: np.ndarray, wind_row: np.ndarray) -> None:
+        """One sub-step with ground contact and crash checks (the same kernels, one sub-step at a time)."""
+        omega_r = truth_motor_step(self._tc, self.rotor_speeds, dist_row, h, self._work)
+        self.u_applied = self._u_view.copy()
+        if self.held or self.crashed:
             self._accel_ned = np.zeros(3)
             return
+        if self.landed:
+            truth_derivative(self._tc, self.x, self._u_view, omega_r, dist_row, wind_row, self._xdot)
+            if self._xdot[8] >= 0.0:
+                # resting on the ground: the ground carries the weight until the thrust exceeds it
+                self._accel_ned = np.zeros(3)
+                return
         x_prev = self.x
-        x_new = rk4_step(f, self.x, h)
+        truth_rk4(self._tc, x_prev, self._u_view, omega_r, dist_row, wind_row, h, self._work)
+        x_new = self._work[OUT_XNEW:OUT_XNEW + 12].copy()
         self._accel_ned = (x_new[6:9] - x_prev[6:9]) / h
         if x_new[2] >= 0.0:
             self._touchdown(x_new)

@@ -145,8 +145,19 @@ class DrydenWind:
         return self._mean + self._gust
 
     def sample(self, n: int) -> np.ndarray:
-        """The next *n* wind velocities (n x 3, NED), advancing the filters."""
-        return np.array([self.step() for _ in range(n)])
+        """The next *n* wind velocities (n x 3, NED), advancing the filters: the same values as *n*
+        calls of :meth:`step` (one draw of n x k normals is the same stream as n draws of k), in one
+        C-contiguous array the truth kernels read per sub-step."""
+        out = np.empty((n, 3))
+        if self._x is None:
+            out[:] = self._mean + self._gust
+            return out
+        noise = self._rng.standard_normal((n, self._x.shape[0]))
+        for i in range(n):
+            self._x = self._Ad @ self._x + self._Lq @ noise[i]
+            self._gust = self._C @ self._x
+            out[i] = self._mean + self._gust
+        return out
 
 
 def _psd_sqrt(M: np.ndarray) -> np.ndarray:
