@@ -9,19 +9,21 @@ The cascade follows PX4's multicopter stack (``mc_pos_control``, ``mc_att_contro
 * thrust vector + yaw -> attitude setpoint (quaternion) and collective thrust (0..1);
 * attitude P on the quaternion error with roll/pitch priority and yaw weight (MC_*_P, MC_YAW_WEIGHT),
   rate limited -> body-rate setpoint (plus any feed-forward rates);
-* rate PID (MC_*RATE_*) giving a body angular acceleration, turned into torques M_x, M_y, M_z through
-  the *estimated* model: the Euler-angle acceleration it needs, times J, minus the drift of eq. 5
-  (inertial coupling and the gyroscopic moment of the net rotor speed Omega_r of the last mixer
-  output, evaluated with the shared :func:`quad_offboard.vehicle.dynamics`). The rotor inertia J_r of
-  the paper's vehicle is large enough that without this compensation a yaw torque couples roll and
-  pitch strongly; the gains then do not depend on the vehicle;
+* PX4's rate controller (MC_*RATE_P/I/D/FF, MC_*R_INT_LIM): P, I and D on the body-rate error plus
+  feed-forward, in normalised torque, mapped to N m by the estimated vehicle's torque maxima
+  (docs/interfaces.md), plus the torque cancelling eq. 5's inertial and rotor-gyroscopic drift (the
+  paper's J_r is large; ``rate_drift_compensation``): the law of
+  :mod:`quad_offboard.control.px4.rate_control`, the same one (same gains, same rate) that flies
+  ``simulate --plant rates`` in-process, so both rate paths test an offboard controller against one
+  autopilot. The mixer's saturation flags stop the integrators (PX4's control-allocator feedback);
 * mixer with desaturation: the wrench is turned into squared rotor speeds (eq. 4); when a rotor would
   leave its limits, collective thrust is shifted (or roll/pitch scaled) first and yaw is reduced last,
   as PX4 prioritises roll/pitch over yaw; the achievable wrench is returned.
 
 Normalised thrust 0..1 is ``|F_z| / thrust_max_n`` of the estimated vehicle (docs/interfaces.md).
 The controller sees only what an autopilot knows: the estimated :class:`VehicleParams` and the
-measurement.
+measurement. The attitude, rate and mixer laws are the compiled kernels of
+:mod:`quad_offboard.control.px4`, shared with the ``pid`` baseline and the in-process rate loop.
 """
 
 from __future__ import annotations
@@ -30,17 +32,15 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from quad_offboard.config import ConfigError, build_dataclass
+from quad_offboard.control.px4 import attitude as _att
+from quad_offboard.control.px4.mixer import mix_kernel, net_rotor_speed_w2
+from quad_offboard.control.px4.rate_control import RateControlGains, RateController, body_rates_kernel
 from quad_offboard.vehicle import (
     VehicleParams,
-    body_rates_to_euler_rates,
-    dynamics,
-    euler_rates_to_body_rates,
     motor_map,
     motor_mixer_matrix,
-    net_rotor_speed,
     rotation_matrix,
 )
 from sitl.setpoints import (
@@ -59,11 +59,15 @@ from sitl.vehicle import Measurement
 #: PX4 1.14 land speed profile defaults: MPC_LAND_ALT1, MPC_LAND_ALT2 (m above home), MPC_Z_V_AUTO_DN (m/s)
 LAND_ALT1_M, LAND_ALT2_M, LAND_FAST_DESCENT_M_S = 10.0, 5.0, 1.5
 
+#: the shared rate loop's defaults: the SITL's rate gains default to them (one autopilot, two entry points)
+_RC = RateControlGains()
+
 
 @dataclass(frozen=True)
 class FlightControlGains:
     """Gains and limits of the internal controllers (PX4 parameter names in brackets; PX4 defaults
-    where PX4 has one). Velocity gains are in (m/s^2)/(m/s); rate gains in (rad/s^2)/(rad/s)."""
+    where PX4 has one). Velocity gains are in (m/s^2)/(m/s); rate gains in PX4's units, normalised
+    torque per rad/s of error, with the defaults of :class:`RateControlGains` (the in-process rate loop's)."""
 
     pos_p_xy: float = 0.95          # MPC_XY_P
     pos_p_z: float = 1.0            # MPC_Z_P
@@ -93,16 +97,20 @@ class FlightControlGains:
     yaw_rate_auto_max_deg_s: float = 45.0  # MPC_YAWRAUTO_MAX: heading changes of position setpoints
     #: fraction of the yaw authority (yaw_torque_max / J_z) the attitude loop may plan to brake with
     yaw_decel_fraction: float = 0.5
-    rate_p_rp: float = 20.0
-    rate_i_rp: float = 60.0
-    rate_d_rp: float = 0.3
-    rate_p_yaw: float = 10.0
-    rate_i_yaw: float = 25.0
-    rate_d_yaw: float = 0.0
-    #: limit of the rate integrators as a fraction of the torque maxima (MC_*R_INT_LIM)
-    rate_int_lim: float = 0.3
-    #: cut-off of the low-pass filter on the derivative terms, Hz
-    d_cutoff_hz: float = 30.0
+    rate_p_rp: float = _RC.p[0]         # MC_ROLLRATE_P = MC_PITCHRATE_P
+    rate_i_rp: float = _RC.i[0]         # MC_ROLLRATE_I = MC_PITCHRATE_I
+    rate_d_rp: float = _RC.d[0]         # MC_ROLLRATE_D = MC_PITCHRATE_D
+    rate_ff_rp: float = _RC.ff[0]       # MC_ROLLRATE_FF = MC_PITCHRATE_FF
+    rate_p_yaw: float = _RC.p[2]        # MC_YAWRATE_P
+    rate_i_yaw: float = _RC.i[2]        # MC_YAWRATE_I
+    rate_d_yaw: float = _RC.d[2]        # MC_YAWRATE_D
+    rate_ff_yaw: float = _RC.ff[2]      # MC_YAWRATE_FF
+    #: limit of the rate integrators, normalised torque (MC_RR_INT_LIM, MC_PR_INT_LIM, MC_YR_INT_LIM)
+    rate_int_lim: float = _RC.int_lim[0]
+    #: cut-off of the low-pass filter on the derivative terms, Hz (the rate loop's: IMU_DGYRO_CUTOFF)
+    d_cutoff_hz: float = _RC.d_cutoff_hz
+    #: cancel eq. 5's inertial and rotor-gyroscopic drift in the rate loop (False: PX4's law alone)
+    rate_drift_compensation: bool = _RC.drift_compensation
     #: estimate the hover thrust in flight (MPC_USE_HTE) instead of trusting MPC_THR_HOVER alone
     use_hover_thrust_estimator: bool = True
     hte_noise: float = 0.0036       # HTE_HT_NOISE, hover-thrust random walk, 1/sqrt(s)
@@ -124,6 +132,15 @@ class FlightControlGains:
                               f"{self.thrust_min}, {self.thrust_max}")
         if not 0 <= self.yaw_weight <= 1:
             raise ConfigError(f"flight_control.yaw_weight: must be in [0, 1], got {self.yaw_weight}")
+
+    def rate_control_gains(self) -> RateControlGains:
+        """The rate controller's gains (the shared law's dataclass)."""
+        return RateControlGains(p=(self.rate_p_rp, self.rate_p_rp, self.rate_p_yaw),
+                                i=(self.rate_i_rp, self.rate_i_rp, self.rate_i_yaw),
+                                d=(self.rate_d_rp, self.rate_d_rp, self.rate_d_yaw),
+                                ff=(self.rate_ff_rp, self.rate_ff_rp, self.rate_ff_yaw),
+                                int_lim=(self.rate_int_lim,) * 3, d_cutoff_hz=self.d_cutoff_hz,
+                                drift_compensation=self.rate_drift_compensation)
 
 
 def gains_from_dict(data: dict | None, where: str = "flight_control") -> FlightControlGains:
@@ -207,28 +224,16 @@ def _as_state(meas: Measurement | np.ndarray) -> _FlightState:
     if x.shape != (12,):
         raise ValueError(f"expected a Measurement or a 12-state x (eq. 6), got shape {x.shape}")
     R = rotation_matrix(x[3], x[4], x[5])
-    q = Rotation.from_matrix(R, assume_valid=True).as_quat(scalar_first=True)
-    return _FlightState(x[0:3], x[6:9], x[3:6], q, R,
-                        euler_rates_to_body_rates(x[3], x[4], x[9:12]), bool(x[2] >= 0.0))
+    q = _att.euler_to_quat(x[3], x[4], x[5])
+    rates = np.empty(3)
+    body_rates_kernel(x, rates)  # the gyro exactly as the in-process rate loop computes it
+    return _FlightState(x[0:3], x[6:9], x[3:6], q, R, rates, bool(x[2] >= 0.0))
 
 
 def attitude_from_thrust_vector(body_z: np.ndarray, yaw: float) -> np.ndarray:
     """Attitude (w, x, y, z) whose body z axis (NED) is *body_z* and whose heading is *yaw*
-    (PX4 bodyzToAttitude)."""
-    body_z = body_z / np.linalg.norm(body_z)
-    y_c = np.array([-math.sin(yaw), math.cos(yaw), 0.0])
-    body_x = _cross(y_c, body_z)
-    if body_z[2] < 0.0:
-        body_x = -body_x
-    n = np.linalg.norm(body_x)
-    if n < 1e-8:  # thrust vector horizontal: pick any x perpendicular to z
-        body_x = np.array([0.0, 0.0, 1.0])
-        n = 1.0
-    body_x = body_x / n
-    body_y = _cross(body_z, body_x)
-    # orthonormal by construction: skip scipy's (costly) validity check
-    return Rotation.from_matrix(np.column_stack([body_x, body_y, body_z]),
-                                assume_valid=True).as_quat(scalar_first=True)
+    (PX4 bodyzToAttitude; :func:`quad_offboard.control.px4.bodyz_to_attitude`)."""
+    return _att.bodyz_to_attitude(np.asarray(body_z, dtype=np.float64), float(yaw))
 
 
 class FlightController:
@@ -245,13 +250,18 @@ class FlightController:
         self._mixer_inv = np.linalg.inv(self._mixer)
         self._w2_lo = params.rotor_speed_min**2
         self._w2_hi = params.rotor_speed_max**2
-        self._J = np.array([params.jx, params.jy, params.jz])
         self._torque_max = np.array([params.roll_torque_max_nm, params.pitch_torque_max_nm,
                                      params.yaw_torque_max_nm])
         #: yaw deceleration the attitude loop plans with, rad/s^2
         self._yaw_decel = self.gains.yaw_decel_fraction * params.yaw_torque_max_nm / params.jz
         self._hover_thrust = params.hover_throttle
         self.hte = HoverThrustEstimator(self._hover_thrust, self.gains, params.g)
+        self.rate_control = RateController(params, self.gains.rate_control_gains())
+        g = self.gains
+        self._att_p = np.array([g.att_p_roll, g.att_p_pitch, g.att_p_yaw])
+        self._rate_max = np.radians([g.rate_max_rp_deg_s, g.rate_max_rp_deg_s, g.rate_max_yaw_deg_s])
+        self._w2 = np.zeros(4)
+        self._mix_out = np.zeros(4)
         self.reset()
 
     # --- state ------------------------------------------------------------------------------------------
@@ -259,15 +269,13 @@ class FlightController:
     def reset(self) -> None:
         """Forget integrators, filters and captured holds (on arming, mode change from outside)."""
         self._vel_int = np.zeros(3)
-        self._rate_int = np.zeros(3)
-        self._prev_rates: np.ndarray | None = None
-        self._rate_d = np.zeros(3)
+        self.rate_control.reset()
         self._prev_vel: np.ndarray | None = None
         self._p_ref: np.ndarray | None = None
         self._v_ref = np.zeros(3)
         self._yaw_rate_ff = 0.0
-        self._omega_r = 0.0
         self._last_fz = 0.0
+        self._omega_r = 0.0
         #: per torque axis, +1 / -1 when the mixer could not give the last torque asked in that direction
         self._mix_limited = np.zeros(3)
         self._vel_d = np.zeros(3)
@@ -277,6 +285,8 @@ class FlightController:
         self.landed = True
         self.last_attitude_target = AttitudeTarget((1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0)
         self.last_rate_setpoint = np.zeros(3)
+        #: the rate controller's last output, normalised torque (N m = this x the torque maxima)
+        self.last_torque_sp = np.zeros(3)
         self.last_thrust_vector = np.zeros(3)
 
     @property
@@ -321,7 +331,7 @@ class FlightController:
             self._on_new_kind(type(setpoint), s)
         if isinstance(setpoint, IdleSetpoint):
             self._vel_int[:] = 0.0
-            self._rate_int[:] = 0.0
+            self.rate_control.reset_integral()
             self._set_target(s.q, np.zeros(3), 0.0)
             self._last_fz = 0.0
             return np.zeros(4)
@@ -334,7 +344,7 @@ class FlightController:
             if isinstance(setpoint, LandSetpoint) and s.landed:
                 # touched down: motors to idle (the autopilot disarms on landing)
                 self._vel_int[:] = 0.0
-                self._rate_int[:] = 0.0
+                self.rate_control.reset_integral()
                 self._set_target(s.q, np.zeros(3), 0.0)
                 self._last_fz = 0.0
                 return np.zeros(4)
@@ -376,7 +386,7 @@ class FlightController:
         self._kind = kind
 
     def _set_target(self, q: np.ndarray, rates: np.ndarray, thrust: float) -> None:
-        q = _canonical(q)
+        q = _att.canonical(np.asarray(q, dtype=np.float64))
         self.last_attitude_target = AttitudeTarget(tuple(float(v) for v in q),
                                                    tuple(float(v) for v in rates), float(thrust))
         self.last_rate_setpoint = np.asarray(rates, dtype=float)
@@ -510,7 +520,7 @@ class FlightController:
         vz_sp = min(max(-climb_rate, -g.vel_max_up), g.vel_max_down)
         err = vz_sp - s.velocity[2]
         acc_z = g.vel_p_z * err + self._vel_int[2]
-        cos_tilt = max(float(_dcm_z(q_sp)[2]), 0.3)
+        cos_tilt = max(float(_att.dcm_z(np.asarray(q_sp, dtype=np.float64))[2]), 0.3)
         thrust = hover * (1.0 - acc_z / grav) / cos_tilt
         saturated = thrust > g.thrust_max or thrust < g.thrust_min
         thrust = min(max(thrust, g.thrust_min), g.thrust_max)
@@ -523,76 +533,28 @@ class FlightController:
     def _attitude_control(self, s: _FlightState, q_sp: np.ndarray,
                           ff: np.ndarray | None = None) -> np.ndarray:
         """Body-rate setpoint from the quaternion error, roll/pitch first, yaw weighted (PX4
-        AttitudeControl::update)."""
-        g = self.gains
-        q = s.q
-        qd = q_sp
-        # reduced attitude: turn the thrust axis the shortest way, ignoring yaw
-        e_z = s.R[:, 2]
-        e_z_d = _dcm_z(qd)
-        qd_red = _qmul(_shortest_arc(e_z, e_z_d), q)
-        if abs(qd_red[1]) > 1 - 1e-5 or abs(qd_red[2]) > 1 - 1e-5:
-            qd_red = qd  # thrust axes opposite: full attitude control
-        # mix in the yaw part with weight MC_YAW_WEIGHT
-        q_mix = _canonical(_qmul(_qconj(qd_red), qd))
-        w = min(max(q_mix[0], -1.0), 1.0)
-        z = min(max(q_mix[3], -1.0), 1.0)
-        qd = _qmul(qd_red, np.array([math.cos(g.yaw_weight * math.acos(w)), 0.0, 0.0,
-                                     math.sin(g.yaw_weight * math.asin(z))]))
-        qe = _canonical(_qmul(_qconj(q), qd))
-        eq = 2.0 * qe[1:]
-        kp = np.array([g.att_p_roll, g.att_p_pitch, g.att_p_yaw / max(g.yaw_weight, 1e-3)])
-        rates = eq * kp
-        # a yaw rate the vehicle can still stop from before it reaches the setpoint: |r| <= sqrt(2 a e)
-        # with a = yaw_decel_fraction of the yaw authority (the paper's vehicle has little: c_m small)
-        e_yaw = 2.0 * math.asin(min(abs(qe[3]), 1.0))
-        r_stop = math.sqrt(2.0 * self._yaw_decel * e_yaw)
-        rates[2] = min(max(rates[2], -r_stop), r_stop)
-        if ff is not None:
-            rates = rates + ff
-        rmax = np.radians([g.rate_max_rp_deg_s, g.rate_max_rp_deg_s, g.rate_max_yaw_deg_s])
-        return np.clip(rates, -rmax, rmax)
+        AttitudeControl), the yaw rate limited to what the small yaw authority can still stop
+        (``yaw_decel_fraction`` of it) before the heading is reached."""
+        return _att.attitude_control(np.asarray(s.q, dtype=np.float64), np.asarray(q_sp, dtype=np.float64),
+                                     self._att_p, float(self.gains.yaw_weight),
+                                     np.zeros(3) if ff is None else np.asarray(ff, dtype=np.float64),
+                                     self._rate_max, self._yaw_decel)
 
     # --- rates (mc_rate_control) ----------------------------------------------------------------------------
 
     def _rate_control(self, dt: float, s: _FlightState, rates_sp: np.ndarray, thrust: float) -> np.ndarray:
-        g = self.gains
-        kp = np.array([g.rate_p_rp, g.rate_p_rp, g.rate_p_yaw])
-        ki = np.array([g.rate_i_rp, g.rate_i_rp, g.rate_i_yaw])
-        kd = np.array([g.rate_d_rp, g.rate_d_rp, g.rate_d_yaw])
-        rates = s.body_rates
-        phi, theta = float(s.euler[0]), float(s.euler[1])
-        if self._prev_rates is not None:
-            a = _lowpass_alpha(g.d_cutoff_hz, dt)
-            self._rate_d = self._rate_d + a * ((rates - self._prev_rates) / dt - self._rate_d)
-        self._prev_rates = rates.copy()
-        err = rates_sp - rates
-        alpha = kp * err + self._rate_int - kd * self._rate_d
-        # body angular acceleration -> Euler-angle acceleration (omega = W(eta) eta', so
-        # eta'' = W^-1 (omega' - W' eta')) -> torque through eq. 5 (estimated model)
-        eta_d = body_rates_to_euler_rates(phi, theta, rates)
-        eps = 1e-6
-        w_dot_eta_d = (euler_rates_to_body_rates(phi + eps * eta_d[0], theta + eps * eta_d[1], eta_d)
-                       - rates) / eps
-        euler_acc = body_rates_to_euler_rates(phi, theta, alpha - w_dot_eta_d)
-        x_est = np.zeros(12)
-        x_est[3:6] = s.euler
-        x_est[9:12] = eta_d
-        # net rotor speed of the gyroscopic moment: that of the last mixer output, i.e. what the rotors
-        # are heading for while the compensating torque itself goes through the same motor lag (the
-        # measured, lagging speeds make the strongly coupled roll/pitch loop of the paper's J_r ring)
-        omega_r = self._omega_r
-        drift = dynamics(x_est, np.zeros(4), self.params, omega_r=omega_r)[9:12]
-        torque = self._J * (euler_acc - drift)
-        if s.landed and thrust < self._hover_thrust:
-            self._rate_int[:] = 0.0  # PX4 resets the rate integrators while landed
-        else:
-            lim = g.rate_int_lim * self._torque_max / self._J
-            # no integration towards a limit: torque maxima or the mixer's desaturation last period
-            saturated = (np.abs(torque) >= self._torque_max) | (self._mix_limited == np.sign(torque))
-            grow = ~(saturated & (np.sign(err) == np.sign(torque)))
-            self._rate_int = np.clip(self._rate_int + np.where(grow, ki * err * dt, 0.0), -lim, lim)
-        return np.clip(torque, -self._torque_max, self._torque_max)
+        """Torques (N m) from PX4's rate law (shared kernel) on the measured body rates."""
+        # PX4 keeps the rate integrators at zero on the ground (here: landed and below hover thrust)
+        grounded = s.landed and thrust < self._hover_thrust
+        if grounded:
+            self.rate_control.reset_integral()
+        # net rotor speed of the gyroscopic term: that of the last mixer output, what the rotors are
+        # heading for (the measured, lagging speeds make the strongly coupled roll/pitch loop ring)
+        torque = self.rate_control.update(float(s.euler[0]), float(s.euler[1]),
+                                          np.asarray(s.body_rates, dtype=np.float64),
+                                          np.asarray(rates_sp, dtype=np.float64), dt, grounded, self._omega_r)
+        self.last_torque_sp = self.rate_control.torque_sp.copy()
+        return torque.copy()
 
     # --- mixer ---------------------------------------------------------------------------------------------
 
@@ -600,75 +562,25 @@ class FlightController:
         """Desaturate u = [F_z, M_x, M_y, M_z] so that eq. 4 can produce it within the rotor limits:
         keep roll/pitch (shift collective thrust, or scale roll/pitch if they alone do not fit), then
         fit as much yaw as possible. Returns the achievable wrench."""
-        u = np.asarray(u, dtype=float)
-        lo, hi = self._w2_lo, self._w2_hi
-        inv = self._mixer_inv
-        t = float(inv[0, 0] * u[0])  # collective: identical for the four rotors
-        rp = inv[:, 1] * u[1] + inv[:, 2] * u[2]
-        yw = inv[:, 3] * u[3]
-        span = float(rp.max() - rp.min())
-        if span > hi - lo:
-            rp = rp * (hi - lo) / span
-        t = min(max(t, lo - rp.min()), hi - rp.max())
-        base = t + rp
-        k = 1.0
-        for b, y in zip(base, yw):
-            if y > 1e-12:
-                k = min(k, (hi - b) / y)
-            elif y < -1e-12:
-                k = min(k, (lo - b) / y)
-        w2 = base + max(k, 0.0) * yw
-        self._omega_r = net_rotor_speed(np.sqrt(np.maximum(w2, 0.0)))
-        out = self._mixer @ w2
+        u = np.asarray(u, dtype=np.float64)
+        limited = np.zeros(3)
+        mix_kernel(u, self._mixer, self._mixer_inv, self._w2_lo, self._w2_hi, self._w2, self._mix_out, limited)
+        out = self._mix_out.copy()
         self._last_fz = float(out[0])
-        short = np.abs(out[1:]) < np.abs(u[1:]) - 1e-9
-        self._mix_limited = np.where(short, np.sign(u[1:]), 0.0)
+        self._mix_limited = limited
+        self._omega_r = net_rotor_speed_w2(self._w2)
+        self.rate_control.mixer_limited(limited)
         return out
 
 
-# Small quaternion helpers (w, x, y, z; Hamilton product, body -> NED). scipy's Rotation does the same
-# but costs tens of microseconds per operation on single rotations, and these run every control
-# period; tests check them against scipy.spatial.transform.Rotation.
-
-
-def _qmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Hamilton product a * b."""
-    aw, ax, ay, az = a
-    bw, bx, by, bz = b
-    return np.array([aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
-                     aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw])
-
-
-def _qconj(q: np.ndarray) -> np.ndarray:
-    return np.array([q[0], -q[1], -q[2], -q[3]])
-
-
-def _canonical(q: np.ndarray) -> np.ndarray:
-    """The same rotation with w >= 0, unit norm."""
-    q = np.asarray(q, dtype=float)
-    q = q / math.sqrt(float(q @ q))
-    return -q if q[0] < 0 else q
-
-
-def _dcm_z(q: np.ndarray) -> np.ndarray:
-    """Third column of the rotation matrix of q: the body z axis in NED."""
-    w, x, y, z = q
-    return np.array([2.0 * (w * y + x * z), 2.0 * (y * z - w * x), w * w - x * x - y * y + z * z])
-
-
-def _shortest_arc(v1: np.ndarray, v2: np.ndarray) -> np.ndarray:
-    """The smallest rotation taking direction v1 to direction v2 (PX4 Quaternion(src, dst))."""
-    cr = _cross(v1, v2)
-    dt = float(v1 @ v2)
-    if float(cr @ cr) < 1e-12 and dt < 0:  # opposite: half turn about any perpendicular axis
-        axis = _cross(v1, np.array([1.0, 0.0, 0.0]) if abs(v1[0]) < 0.9 else np.array([0.0, 1.0, 0.0]))
-        return _canonical(np.array([0.0, *axis]))
-    return _canonical(np.array([dt + math.sqrt(float(v1 @ v1) * float(v2 @ v2)), *cr]))
-
-
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """a x b for 3-vectors (``np.cross`` costs ~15 us per call on 3-vectors; this runs every period)."""
-    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+# Quaternion helpers (w, x, y, z; Hamilton product, body -> NED): the shared compiled kernels, under the
+# names the tests check against scipy.spatial.transform.Rotation.
+_qmul = _att.qmul
+_qconj = _att.qconj
+_canonical = _att.canonical
+_dcm_z = _att.dcm_z
+_shortest_arc = _att.shortest_arc
+_cross = _att.cross
 
 
 def _limit_velocity(v: np.ndarray, g: FlightControlGains) -> np.ndarray:

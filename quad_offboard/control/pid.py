@@ -4,11 +4,15 @@
     position P  ->  velocity PID (+ velocity and acceleration feed-forward from the trajectory)
     ->  thrust vector (tilt-limited) -> attitude setpoint (body z along the thrust, heading psi_d)
     ->  attitude P on the quaternion error (PX4 ``AttitudeControl``) -> body-rate setpoint
-    ->  rate PID (:class:`quad_offboard.sim.rate_loop.RateLoop`, torque = J (...) + omega x J omega)
+    ->  PX4 rate controller (normalised torque x the torque maxima, + eq. 5 drift compensation)
     ->  u = [F_z, M_x, M_y, M_z]
 
+The attitude and rate laws are the compiled kernels of :mod:`quad_offboard.control.px4`, the ones the
+SITL's flight stack and the in-process rate loop fly (one autopilot in the whole project).
+
 For ``plant_kind="rates"`` the cascade stops at the body-rate setpoint and outputs [F_z, p, q, r]:
-the autopilot's own rate loop does the rest. Gains are in physical units (1/s, 1/s^2), the hover
+the autopilot's own rate loop does the rest. Outer gains are in physical units (1/s, 1/s^2), rate
+gains in PX4's (normalised torque per rad/s, :class:`~quad_offboard.control.px4.RateControlGains`), the hover
 thrust is m_hat g from the *estimated* parameters (the velocity integrator removes a mass error, as
 PX4's hover-thrust estimator would). ``y_m`` is y_d (a PID has no reference model) and ``r`` = y_d.
 """
@@ -24,10 +28,11 @@ from scipy.spatial.transform import Rotation
 
 from quad_offboard.config import ConfigError, build_dataclass
 from quad_offboard.control.base import ControlOutput, ReferenceSample
+from quad_offboard.control.px4 import attitude as _att
+from quad_offboard.control.px4.mixer import net_rotor_speed_w2
+from quad_offboard.control.px4.rate_control import RateControlGains, RateController, body_rates_kernel
 from quad_offboard.design.plant import LinearPlant, quadrotor_plant, rate_plant
-from quad_offboard.sim.rate_loop import RateLoop, RateLoopGains
 from quad_offboard.vehicle.dynamics import (
-    euler_rates_to_body_rates,
     hover_operating_point,
     motor_mixer_matrix,
 )
@@ -55,10 +60,12 @@ class PIDConfig:
     thrust_max_fraction: float = 0.9
     attitude_p: Vec3 = (8.0, 8.0, 2.0)            # 1/s
     body_rate_max: Vec3 = (3.5, 3.5, 2.0)         # rad/s
-    rate_p: Vec3 = (30.0, 30.0, 6.0)              # 1/s (angular acceleration per rate error)
-    rate_i: Vec3 = (30.0, 30.0, 1.0)              # 1/s^2
-    rate_d: Vec3 = (0.0, 0.0, 0.0)
-    rate_integral_limit: float = 5.0              # rad/s^2
+    #: rate gains in normalised torque per rad/s (PX4 MC_*RATE_*): 30 (rad/s^2)/(rad/s) roll/pitch and 6
+    #: yaw on the paper's vehicle (K = accel gain x J / torque_max)
+    rate_p: Vec3 = (0.4132, 0.4132, 2.583)
+    rate_i: Vec3 = (0.4132, 0.4132, 0.4304)       # 1/s
+    rate_d: Vec3 = (0.0, 0.0, 0.0)                # s
+    rate_integral_limit: float = 0.3              # normalised torque (MC_RR_INT_LIM)
     #: torque limits as fractions of the vehicle's maxima [roll, pitch, yaw]: the yaw authority of a
     #: quadrotor is small, and a saturated yaw demand would eat the roll/pitch authority in the mixer
     torque_limit_fraction: Vec3 = (0.6, 0.6, 0.5)
@@ -81,40 +88,23 @@ class PIDConfig:
 
 def thrust_attitude(force_ned: np.ndarray, psi_d: float) -> Rotation:
     """Attitude whose body z axis points against *force_ned* (the thrust vector) with heading *psi_d*
-    (PX4 ``bodyzToAttitude``)."""
-    z_b = -force_ned / np.linalg.norm(force_ned)
-    y_c = np.array([-np.sin(psi_d), np.cos(psi_d), 0.0])
-    x_b = np.cross(y_c, z_b)
-    if np.linalg.norm(x_b) < 1e-9:  # thrust horizontal: keep the heading's x
-        x_b = np.array([np.cos(psi_d), np.sin(psi_d), 0.0])
-    x_b /= np.linalg.norm(x_b)
-    y_b = np.cross(z_b, x_b)
-    return Rotation.from_matrix(np.column_stack([x_b, y_b, z_b]))
+    (PX4 ``bodyzToAttitude``, the shared kernel; a scipy Rotation for callers and tests)."""
+    q = _att.bodyz_to_attitude(-np.asarray(force_ned, dtype=float), float(psi_d))
+    return Rotation.from_quat(q, scalar_first=True)
 
 
 def attitude_error(att: Rotation, att_d: Rotation, yaw_weight: float = 1.0) -> np.ndarray:
-    """PX4's attitude error (``AttitudeControl::update``), body frame, rad.
+    """PX4's attitude error (``AttitudeControl::update``), body frame, rad: the shared kernel
+    :func:`quad_offboard.control.px4.attitude_error` on scipy Rotations.
 
     The reduced attitude first tilts the body z axis onto the desired one by the shortest arc; the
-    remaining rotation about z (the heading error) is scaled by *yaw_weight* (PX4: yaw gain / roll
-    gain, clamped to [0, 1]) so that a slow heading correction never rotates the roll/pitch
-    correction axes. Then e = 2 sign(q_e,w) q_e,xyz of q_e = q^-1 q_d.
+    remaining rotation about z (the heading error) is scaled by *yaw_weight* (clamped to [0, 1]) so that
+    a slow heading correction never rotates the roll/pitch correction axes. Then e = 2 sign(q_e,w) q_e,xyz
+    of q_e = q^-1 q_d.
     """
-    e_z = att.as_matrix()[:, 2]
-    e_z_d = att_d.as_matrix()[:, 2]
-    axis = np.cross(e_z, e_z_d)
-    s, c = np.linalg.norm(axis), float(np.dot(e_z, e_z_d))
-    if s > 1e-12:
-        att_red = Rotation.from_rotvec(axis / s * np.arctan2(s, c)) * att
-    elif c > 0:
-        att_red = att
-    else:  # upside down: any tilt axis will do; use body x
-        att_red = Rotation.from_rotvec(att.as_matrix()[:, 0] * np.pi) * att
-    mix = (att_red.inv() * att_d).as_rotvec()  # a rotation about body z
-    w = float(np.clip(yaw_weight, 0.0, 1.0))
-    target = att_red * Rotation.from_rotvec(mix * w)
-    qx, qy, qz, qw = (att.inv() * target).as_quat()
-    return 2.0 * np.sign(qw if qw != 0 else 1.0) * np.array([qx, qy, qz])
+    q = np.asarray(att.as_quat(scalar_first=True), dtype=float)
+    q_d = np.asarray(att_d.as_quat(scalar_first=True), dtype=float)
+    return _att.attitude_error(q, q_d, float(yaw_weight))
 
 
 def desaturate(u: np.ndarray, p: VehicleParams) -> np.ndarray:
@@ -163,9 +153,12 @@ class PIDController:
             self.plant = rate_plant(estimated, psi=heading_rad)
         else:
             raise ConfigError(f"plant_kind must be 'thrust-torque' or 'rates', got {plant_kind!r}")
-        self.rate_loop = RateLoop(estimated, RateLoopGains(config.rate_p, config.rate_i, config.rate_d,
-                                                           config.rate_integral_limit,
-                                                           config.torque_limit_fraction))
+        self.rate_control = RateController(estimated, RateControlGains(
+            p=config.rate_p, i=config.rate_i, d=config.rate_d, int_lim=(config.rate_integral_limit,) * 3,
+            out_lim=config.torque_limit_fraction))
+        self._mix_inv = np.linalg.inv(motor_mixer_matrix(estimated))
+        self._omega_r = 0.0
+        self._rates = np.zeros(3)
         self._vel_int = np.zeros(3)
         self._last_vel: np.ndarray | None = None
 
@@ -173,7 +166,8 @@ class PIDController:
         """Clear the velocity and rate integrators."""
         self._vel_int = np.zeros(3)
         self._last_vel = None
-        self.rate_loop.reset()
+        self.rate_control.reset()
+        self._omega_r = 0.0
 
     def step(self, t: float, x: np.ndarray, ref: ReferenceSample) -> ControlOutput:
         cfg, p, h = self.config, self.params, self.period_s
@@ -211,24 +205,28 @@ class PIDController:
         if f_norm > f_max:
             force *= f_max / f_norm
             f_norm = f_max
-        att_d = thrust_attitude(force, psi_d)
-        rot = Rotation.from_euler("ZYX", [att[2], att[1], att[0]])
-        body_z = rot.as_matrix()[:, 2]
+        q_d = _att.bodyz_to_attitude(-force, float(psi_d))
+        q = _att.euler_to_quat(float(att[0]), float(att[1]), float(att[2]))
+        body_z = _att.dcm_z(q)
         f_z = float(force @ body_z)  # thrust along the current body z (negative: up)
-        # attitude P -> body-rate setpoint, plus the heading-rate feed-forward
-        k_att = np.asarray(cfg.attitude_p)
-        yaw_w = k_att[2] / k_att[0] if k_att[0] > 0 else 1.0
-        k_roll = np.array([k_att[0], k_att[1], k_att[0]])  # PX4: yaw enters through the yaw weight
-        rate_sp = k_roll * attitude_error(rot, att_d, yaw_w)
-        rate_sp += euler_rates_to_body_rates(att[0], att[1], np.array([0.0, 0.0, psid_d]))
-        rmax = np.asarray(cfg.body_rate_max)
-        rate_sp = np.clip(rate_sp, -rmax, rmax)
+        # attitude P -> body-rate setpoint, plus the heading-rate feed-forward (PX4: yaw gain = yaw P /
+        # yaw weight, so the effective yaw P is attitude_p[2] when the weight is attitude_p[2] / roll P)
+        k_att = np.asarray(cfg.attitude_p, dtype=float)
+        yaw_w = min(k_att[2] / k_att[0], 1.0) if k_att[0] > 0 else 1.0
+        k = np.array([k_att[0], k_att[1], k_att[2]])
+        ff = _att.yaw_rate_feedforward(float(att[0]), float(att[1]), float(psid_d))
+        rate_sp = _att.attitude_control(q, q_d, k, yaw_w, ff, np.asarray(cfg.body_rate_max, dtype=float), 0.0)
 
         if self.plant.kind == "rates":
             u = np.array([f_z, *rate_sp])
         else:
-            torques = self.rate_loop.torques(x, rate_sp, h)  # clipped to torque_limit_fraction
+            # the shared rate law, at this controller's rate (the baseline is its own autopilot here)
+            if x.shape[0] == 12:
+                body_rates_kernel(x, self._rates)
+            torques = self.rate_control.update(float(att[0]), float(att[1]), self._rates, rate_sp, h, False,
+                                               self._omega_r)
             u = desaturate(np.array([f_z, *torques]), p)
+            self._omega_r = net_rotor_speed_w2(self._mix_inv @ u)
         y = self.plant.C @ x
         y_d = ref.y_d
         e = y - y_d

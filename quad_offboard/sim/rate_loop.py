@@ -1,11 +1,13 @@
 """The in-process autopilot's body-rate loop behind ``simulate --plant rates``.
 
 Behind an autopilot the offboard controller commands [F_z, p, q, r]; the autopilot's rate controller
-turns the body-rate error into torques. This is that loop, and it is the SITL's: the same law
-(:mod:`quad_offboard.control.px4.rate_control`, PX4's ``RateControl`` in normalised torque, mapped to
-N m by the estimated vehicle's torque maxima), the same default gains, and the same rate. The SITL
+turns the body-rate error into torques and its mixer makes them achievable. This is that loop, and it
+is the SITL's (:mod:`sitl.flight_control`): the same law
+(:class:`quad_offboard.control.px4.rate_control.RateController`: PX4's ``RateControl`` in normalised
+torque, mapped to N m by the estimated vehicle's torque maxima, plus eq. 5's drift compensation), the
+same default gains, the same mixer with desaturation and saturation flags, and the same rate. The SITL
 runs its rate loop once per control period (``control_period_s`` / ``lockstep.period_s``, 4 ms by
-default) and holds the torque over the physics sub-steps; :class:`RateLoop` does the same at
+default) and holds the output over the physics sub-steps; :class:`RateLoop` does the same at
 ``RateLoopGains.rate_hz`` (default 250 Hz), so ``simulate --plant rates`` and ``fly --output rates``
 against the SITL fly one autopilot (tests/test_px4lib.py checks it call for call).
 """
@@ -17,7 +19,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from quad_offboard.control.px4.rate_control import STATE_SIZE, RateControlGains, rate_loop_kernel
+from quad_offboard.control.px4.mixer import mix_kernel, net_rotor_speed_w2
+from quad_offboard.control.px4.rate_control import RateControlGains, RateController, body_rates_kernel
+from quad_offboard.vehicle.dynamics import motor_mixer_matrix
 from quad_offboard.vehicle.params import VehicleParams
 
 
@@ -39,39 +43,66 @@ class RateLoopGains(RateControlGains):
 
 @dataclass
 class RateLoop:
-    """PX4 rate loop stepped from the physics loop; ``torques(x_p, pqr_cmd, dt)`` -> [M_x, M_y, M_z] N m."""
+    """PX4-like rate loop + mixer stepped from the physics loop;
+    ``torques(x_p, pqr_cmd, dt, f_z)`` -> [M_x, M_y, M_z] N m (achievable with thrust *f_z*)."""
 
     params: VehicleParams
     gains: RateControlGains = field(default_factory=RateLoopGains)
 
     def __post_init__(self) -> None:
-        p = self.params
-        self._g = self.gains.as_array()
-        self._cut = float(self.gains.d_cutoff_hz)
-        self._tmax = np.array([p.roll_torque_max_nm, p.pitch_torque_max_nm, p.yaw_torque_max_nm])
+        self.controller = RateController(self.params, self.gains)
         rate_hz = getattr(self.gains, "rate_hz", None)
         self._period = None if rate_hz is None else 1.0 / float(rate_hz)
-        self.state = np.zeros(STATE_SIZE)
-        self._work = np.zeros(12)
+        self._mixer = motor_mixer_matrix(self.params)
+        self._mixer_inv = np.linalg.inv(self._mixer)
+        self._w2_lo, self._w2_hi = self.params.rotor_speed_min**2, self.params.rotor_speed_max**2
+        self._rate = np.zeros(3)
+        self._u = np.zeros(4)
+        self._w2 = np.zeros(4)
+        self._wrench = np.zeros(4)
+        self._limited = np.zeros(3)
         self._out = np.zeros(3)
+        self.omega_r = 0.0
         self._since = math.inf
 
     def reset(self) -> None:
-        """Clear the integrator and the derivative memory; the next call updates."""
-        self.state[:] = 0.0
+        """Clear the integrator, the derivative memory and the mixer state; the next call updates."""
+        self.controller.reset()
         self._out[:] = 0.0
+        self.omega_r = 0.0
         self._since = math.inf
 
-    def torques(self, x_p: np.ndarray, pqr_cmd: np.ndarray, dt: float) -> np.ndarray:
-        """Torques (N m) to apply for the next *dt* seconds, from the 12-state *x_p* and the commanded body
-        rates *pqr_cmd* (rad/s). Updates the law when a rate-loop period has passed, else holds."""
+    def body_rates(self, x_p: np.ndarray) -> np.ndarray:
+        """Measured [p, q, r] from the 12-state x_p (the vehicle's gyro)."""
+        out = np.empty(3)
+        body_rates_kernel(np.asarray(x_p, dtype=np.float64), out)
+        return out
+
+    def _update(self, x_p: np.ndarray, pqr_cmd: np.ndarray, dt: float, f_z: float | None) -> None:
+        body_rates_kernel(x_p, self._rate)
+        m = self.controller.update(x_p[3], x_p[4], self._rate, np.asarray(pqr_cmd, dtype=np.float64), dt,
+                                   False, self.omega_r)
+        if f_z is None:  # no thrust known: torques as asked, no gyroscopic term next time
+            self._out[:] = m
+            return
+        self._u[0] = f_z
+        self._u[1:4] = m
+        mix_kernel(self._u, self._mixer, self._mixer_inv, self._w2_lo, self._w2_hi, self._w2, self._wrench,
+                   self._limited)
+        self.omega_r = net_rotor_speed_w2(self._w2)
+        self.controller.mixer_limited(self._limited)
+        self._out[:] = self._wrench[1:4]
+
+    def torques(self, x_p: np.ndarray, pqr_cmd: np.ndarray, dt: float, f_z: float | None = None) -> np.ndarray:
+        """Torques (N m) to apply for the next *dt* seconds, from the 12-state *x_p*, the commanded body
+        rates *pqr_cmd* (rad/s) and the commanded thrust *f_z* (N, for the mixer and the net rotor
+        speed). Updates when a rate-loop period has passed, else holds the last output."""
+        x_p = np.asarray(x_p, dtype=np.float64)
         period = self._period
         if period is None or period <= dt:
-            rate_loop_kernel(x_p, np.asarray(pqr_cmd, dtype=np.float64), self._g, self._cut, dt, self._tmax,
-                             self.state, self._work, self._out)
+            self._update(x_p, pqr_cmd, dt, f_z)
         elif self._since >= period - 1e-9:
-            rate_loop_kernel(x_p, np.asarray(pqr_cmd, dtype=np.float64), self._g, self._cut, period, self._tmax,
-                             self.state, self._work, self._out)
+            self._update(x_p, pqr_cmd, period, f_z)
             self._since = 0.0
         if period is not None:
             self._since += dt
