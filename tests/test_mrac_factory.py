@@ -19,8 +19,11 @@ def test_fixed_is_the_nominal_design(plant_kind, n):
     assert isinstance(c, Controller) and c.plant.n == n and c.period_s == pytest.approx(1 / 250)
     rng = np.random.default_rng(1)
     x = c.plant.x_hat + 0.05 * rng.standard_normal(n)
+    # at heading 0 (held), zero angular rates, the heading frame is the identity and the drift torque zero
+    x[5] = 0.0
+    x[9:] = 0.0
     d = np.zeros((4, 5))
-    d[:, 0] = [-1.0, 0.2, -0.3, 0.1]
+    d[:, 0] = [-1.0, 0.2, -0.3, 0.0]
     c.reset(0.0, x)
     out = c.step(0.0, x, ReferenceSample(0.0, d))
     nd = nominal_design(c.plant)

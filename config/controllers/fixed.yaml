@@ -4,3 +4,8 @@ type: mrac
 description: "Nominal controller (eq. 26) on the estimated parameters, adaptation off"
 adapt: false
 poles: -2.0
+# the same heading-aligned frame as recommended, so fixed differs from it only by adaptation
+heading_frame: true
+# Cancel eq. 5's rotational drift (inertial, rotor-gyroscopic, frame rotation) on the estimated parameters;
+# thrust-torque plant only (behind a rate loop the autopilot does it).
+drift_compensation: true

@@ -24,6 +24,12 @@ bias_inputs: [0]
 mask: nominal-support
 reference_model_init: plant
 integrator: exact
+# Work in the heading-aligned frame (tilt about north/east, torques rotated back by the measured heading):
+# valid at every heading and through turns; the design is the one at heading 0 (docs/controller.md).
+heading_frame: true
+# Cancel eq. 5's rotational drift (inertial, rotor-gyroscopic, frame rotation) on the estimated parameters;
+# thrust-torque plant only (behind a rate loop the autopilot does it).
+drift_compensation: true
 robust:
   sigma: 0.0
   dead_zone: 0.0

@@ -73,8 +73,10 @@ def build_controller(preset: str | Path, estimated: VehicleParams, *, plant_kind
         except ConfigError as exc:
             raise ConfigError(f"{where}: {exc}") from exc
     cfg = mrac_config(data, where)
-    plant = design_plant(estimated, plant_kind, heading_rad)
-    spec = MRACController(name, cfg, plant, rate_hz=rate_hz)
+    # in the heading-aligned frame every heading is the design at heading 0
+    plant = design_plant(estimated, plant_kind, 0.0 if cfg.heading_frame else heading_rad)
+    spec = MRACController(name, cfg, plant, rate_hz=rate_hz,
+                          vehicle=estimated)
     from quad_offboard.jit import JIT_AVAILABLE, jit_disabled_reason
 
     if compiled is None:

@@ -39,8 +39,9 @@ import math
 import numpy as np
 
 from quad_offboard.control.base import ControlOutput, ReferenceSample
-from quad_offboard.control.mrac import MRACController
+from quad_offboard.control.mrac import MRACController, heading_frame_state
 from quad_offboard.jit import JIT_AVAILABLE, njit
+from quad_offboard.vehicle.dynamics import motor_mixer_matrix
 
 #: Diagnostics written by the step, in the order of ``out[5 m:]``.
 DIAGNOSTIC_NAMES = ("theta_dev_norm", "eps_over_m", "m2", "alarm", "psi_norm", "lambda_norm")
@@ -57,14 +58,19 @@ I_PSI_STATE, I_PSI_OUT = 13, 14
  C_RPHI, C_RG0, C_RG1, C_RC, C_RD, C_LO, C_HI, C_BB, C_PFLOOR, C_PSIGN, C_SCAL) = range(15, 47)
 # offsets of the state in st
 (S_THETA, S_PSI, S_LAM, S_WZ, S_VZ, S_WP, S_WE, S_VE, S_WR, S_VR, S_UPREV, S_FLAGS, S_WORK) = range(47, 60)
-I_DEG = 60  # m interactor degrees l_i
+# the heading-aligned frame (mrac.heading_frame_state): flag, state indices phi, theta, phid, thetad, psi,
+# psid (-1: absent) and the two inputs it rotates
+I_HFRAME, I_HF_PHI, I_HF_THETA, I_HF_PHID, I_HF_THETAD, I_HF_PSI, I_HF_PSID, I_HF_UA, I_HF_UB = range(60, 69)
+# drift compensation (mrac.drift_torque): flag, offset of [M^-1 of eq. 4 (16), w_min^2, w_max^2, J_x, J_y, J_z, J_r]
+I_DRIFT, C_DRIFT = 69, 70
+I_DEG = 71  # m interactor degrees l_i
 # I_DEG + m: m column indices of the Psi entries that carry the sign of D (psi_min_rel)
-N_CI_FIXED = 60
+N_CI_FIXED = 71
 # scalars at cf[C_SCAL + k]
-K_H, K_GT, K_GP, K_GL, K_DEAD, K_DECAY, K_ALARM, K_BIASV, K_THETA0N = range(9)
-N_SCALARS = 9
+K_H, K_GT, K_GP, K_GL, K_DEAD, K_DECAY, K_ALARM, K_BIASV, K_THETA0N, K_HFRATIO = range(10)
+N_SCALARS = 10
 # state flags at st[S_FLAGS + k]: started (a first sample has been seen), alarm latched
-F_STARTED, F_LATCHED = 0, 1
+F_STARTED, F_LATCHED, F_HIT = 0, 1, 2
 #: Taylor terms of :func:`integral_of_decay` (as the specification's default)
 DECAY_TERMS = 14
 
@@ -111,6 +117,14 @@ def pack_controller(spec: MRACController) -> tuple[np.ndarray, np.ndarray, int]:
     ci[I_PSI_STATE] = -1 if spec.psi_index is None else spec.psi_index
     ci[I_PSI_OUT] = -1 if spec.psi_output is None else spec.psi_output
     ci[I_DEG : I_DEG + m] = spec.degrees
+    hf = spec.frame
+    ci[I_HFRAME] = int(hf is not None)
+    if hf is not None:
+        ci[I_HF_PHI], ci[I_HF_THETA] = hf.att
+        ci[I_HF_PHID], ci[I_HF_THETAD] = hf.att_rate if hf.att_rate is not None else (-1, -1)
+        ci[I_HF_PSI] = hf.psi
+        ci[I_HF_PSID] = -1 if hf.psi_rate is None else hf.psi_rate
+        ci[I_HF_UA], ci[I_HF_UB] = hf.inputs
 
     pk = _Packer()
     ci[C_XHAT] = pk.add(spec.plant.x_hat)
@@ -186,16 +200,24 @@ def pack_controller(spec: MRACController) -> tuple[np.ndarray, np.ndarray, int]:
     scal[K_DECAY] = math.exp(-rb.sigma * spec.period_s)
     scal[K_ALARM] = cfg.alarm_theta_rel * float(np.linalg.norm(spec.theta0))
     scal[K_BIASV] = spec.bias_value
+    scal[K_HFRATIO] = 1.0 if hf is None else hf.ratio
+    ci[I_DRIFT] = int(spec.drift)
+    drift = np.zeros(22)
+    if spec.drift:
+        v = spec.vehicle
+        drift[:16] = np.linalg.inv(motor_mixer_matrix(v)).ravel()
+        drift[16:] = (v.rotor_speed_min**2, v.rotor_speed_max**2, v.jx, v.jy, v.jz, v.jr)
+    ci[C_DRIFT] = pk.add(drift)
     ci[C_SCAL] = pk.add(scal)
     cf = pk.array()
 
     # the state
     sizes = [
         (S_THETA, nom * m), (S_PSI, m * m), (S_LAM, m * m), (S_WZ, nf * nom), (S_VZ, nom),
-        (S_WP, nf * m), (S_WE, nf * m), (S_VE, m), (S_WR, m * nr), (S_VR, m), (S_UPREV, m), (S_FLAGS, 2),
+        (S_WP, nf * m), (S_WE, nf * m), (S_VE, m), (S_WR, m * nr), (S_VR, m), (S_UPREV, m), (S_FLAGS, 3),
         # scratch of the step (x_dev, omega, y, r, one filter state) and of the adaptation (zeta, zg,
         # phi, rho, e_bar, eps, ...; K, its integral and the five m x m matrices of the integral of decay)
-        (S_WORK, n + 3 * nom + 10 * m + nr + nf + 7 * m * m + 8),
+        (S_WORK, 2 * n + 3 * nom + 10 * m + nr + nf + 7 * m * m + 8),
     ]
     off = 0
     for idx, size in sizes:
@@ -295,7 +317,7 @@ def mrac_step(cf: np.ndarray, ci: np.ndarray, st: np.ndarray, x: np.ndarray, der
     xi = cf[ci[C_XI] : ci[C_XI] + m * kd].reshape((m, kd))
     theta0 = cf[ci[C_THETA0] : ci[C_THETA0] + nom * m].reshape((nom, m))
     theta = st[ci[S_THETA] : ci[S_THETA] + nom * m].reshape((nom, m))
-    flags = st[ci[S_FLAGS] : ci[S_FLAGS] + 2]
+    flags = st[ci[S_FLAGS] : ci[S_FLAGS] + 3]
     started = flags[F_STARTED] != 0.0
     wk = st[ci[S_WORK] :]
     p = 0
@@ -307,6 +329,26 @@ def mrac_step(cf: np.ndarray, ci: np.ndarray, st: np.ndarray, x: np.ndarray, der
     p += m
     r = wk[p : p + m]
     p += m
+    xf = wk[p : p + n]
+    p += n
+    for k in range(n):
+        xf[k] = x[k]
+    x_in = x
+    hframe = ci[I_HFRAME] != 0
+    psi_meas = 0.0
+    if hframe:
+        # the heading-aligned frame (mrac.heading_frame_state): tilt about north and east
+        psi_meas = x[ci[I_HF_PSI]]
+        c, s = math.cos(psi_meas), math.sin(psi_meas)
+        i_, j_ = ci[I_HF_PHI], ci[I_HF_THETA]
+        xf[i_] = c * x[i_] - s * x[j_]
+        xf[j_] = s * x[i_] + c * x[j_]
+        a_, b_ = ci[I_HF_PHID], ci[I_HF_THETAD]
+        if a_ >= 0:
+            rr = x[ci[I_HF_PSID]] if ci[I_HF_PSID] >= 0 else 0.0
+            xf[a_] = c * x[a_] - s * x[b_] - rr * xf[j_]
+            xf[b_] = s * x[a_] + c * x[b_] + rr * xf[i_]
+    x = xf
 
     # deviation coordinates; the heading relative to the desired one (so a turn never wraps the error)
     for k in range(n):
@@ -371,6 +413,7 @@ def mrac_step(cf: np.ndarray, ci: np.ndarray, st: np.ndarray, x: np.ndarray, der
     hit = False
     if adapt:
         hit = _adapt(cf, ci, st, wk[p:], omega, e, started, diag)
+        flags[F_HIT] = 1.0 if hit else 0.0
     # u = u_hat + Theta^T omega (eq. 28)
     u = out[0:m]
     finite = True
@@ -387,6 +430,16 @@ def mrac_step(cf: np.ndarray, ci: np.ndarray, st: np.ndarray, x: np.ndarray, der
             u[j] = 0.0
         uprev[j] = u[j]
         u[j] += u_hat[j]
+    if hframe:
+        # back to the vehicle's axes: [M_x, M_y] = J R(psi)^T J^-1 [M_x', M_y'] (mrac.heading_frame_input)
+        c, s = math.cos(psi_meas), math.sin(psi_meas)
+        ia, ib = ci[I_HF_UA], ci[I_HF_UB]
+        ua, ub = u[ia], u[ib]
+        ratio = sc[K_HFRATIO]
+        u[ia] = c * ua + s * ratio * ub
+        u[ib] = -s / ratio * ua + c * ub
+    if ci[I_DRIFT] != 0:
+        _add_drift_torque(cf[ci[C_DRIFT] : ci[C_DRIFT] + 22], x_in, u, hframe)
     dev = 0.0
     for k in range(nom):
         for j in range(m):
@@ -407,6 +460,37 @@ def mrac_step(cf: np.ndarray, ci: np.ndarray, st: np.ndarray, x: np.ndarray, der
         ym[i] += y_hat[i]
         out[4 * m + i] = r[i]
     flags[F_STARTED] = 1.0
+
+
+@njit(cache=True)
+def _add_drift_torque(dc: np.ndarray, x: np.ndarray, u: np.ndarray, frame: bool) -> None:
+    """u[1:4] += :func:`quad_offboard.control.mrac.drift_torque` (12-state plant), in place."""
+    w2lo, w2hi, jx, jy, jz, jr = dc[16], dc[17], dc[18], dc[19], dc[20], dc[21]
+    omega_r = 0.0
+    for r in range(4):
+        w2 = 0.0
+        for k in range(4):
+            w2 += dc[4 * r + k] * u[k]
+        w2 = min(max(w2, w2lo), w2hi)
+        w = math.sqrt(w2)
+        # Omega_r = -w1 + w2 - w3 + w4
+        omega_r += w if r % 2 == 1 else -w
+    phi, theta, psi = x[3], x[4], x[5]
+    phid, thetad, psid = x[9], x[10], x[11]
+    m0 = -jx * (thetad * psid * (jy - jz) / jx - jr / jx * thetad * omega_r)
+    m1 = -jy * (phid * psid * (jz - jx) / jy + jr / jy * phid * omega_r)
+    m2 = -jz * (phid * thetad * (jx - jy) / jz)
+    if frame:
+        c, s = math.cos(psi), math.sin(psi)
+        php, thp = c * phi - s * theta, s * phi + c * theta
+        psidd = u[3] / jz
+        dmx = jx * (2.0 * psid * (s * phid + c * thetad) + psidd * thp + psid * psid * php)
+        dmy = -jy * (2.0 * psid * (c * phid - s * thetad) + psidd * php - psid * psid * thp)
+        m0 += c * dmx + s * (jx / jy) * dmy
+        m1 += -s * (jy / jx) * dmx + c * dmy
+    u[1] += m0
+    u[2] += m1
+    u[3] += m2
 
 
 @njit(cache=True)
@@ -676,7 +760,10 @@ def reset_state(spec: MRACController, cf: np.ndarray, ci: np.ndarray, st: np.nda
         lam[i, :i] = v
     st[ci[S_LAM] : ci[S_LAM] + m * m] = lam.ravel()
     if spec.config.reference_model_init == "plant":
-        x_dev = spec._deviation(np.asarray(x, dtype=float), None)
+        xs = np.asarray(x, dtype=float)
+        if spec.frame is not None:
+            xs = heading_frame_state(xs, spec.frame)
+        x_dev = spec._deviation(xs, None)
         wr = np.zeros((m, nr))
         for i, l in enumerate(spec.degrees):
             c = spec.plant.C[i]
@@ -734,6 +821,10 @@ class FastMRACController:
         m = self._m
         lam = self.st[self.ci[S_LAM] : self.ci[S_LAM] + m * m].reshape(m, m)
         return [lam[i, :i].copy() for i in range(m)]
+
+    @property
+    def _hit_bound(self) -> bool:
+        return bool(self.st[self.ci[S_FLAGS] + F_HIT])
 
     @property
     def _alarm_latched(self) -> bool:

@@ -48,6 +48,8 @@ from quad_offboard.design.lds import lds_decomposition, ldu_decomposition
 from quad_offboard.design.nominal import DesignError
 from quad_offboard.design.plant import LinearPlant
 from quad_offboard.trajectories import reference_input
+from quad_offboard.vehicle.dynamics import inverse_motor_map, net_rotor_speed
+from quad_offboard.vehicle.params import VehicleParams
 
 
 @dataclass(frozen=True)
@@ -104,6 +106,13 @@ class MRACConfig:
     ``psi_gain`` and ``lambda_gain`` scale eq. 42 (D is multiplied by it), Gamma and Gamma_lambda_i
     (both a multiple of I). ``psi_init``: ``identity-S`` = S(0) = I, L(0) = I (the paper), or ``hfg`` =
     Psi(0) = L_hat^{-1} K_p_hat and lambda(0) from L_hat (the LDS of the estimated K_p for this gamma).
+    ``heading_frame``: the controller works in the heading-aligned frame of :func:`heading_frame_state`
+    (design at heading 0, roll/pitch and their torques or rates rotated by the measured heading), so
+    it is valid at every heading and through heading changes; the design heading is then ignored.
+    ``drift_compensation`` (thrust-torque plant; ignored on the rate plant): add the torque that cancels what the hover
+    linearisation leaves out of the rotational dynamics, :func:`drift_torque` (eq. 5's inertial and
+    rotor-gyroscopic terms, and in the heading frame the terms of its rotation), on the estimated
+    parameters; the adaptive law then sees the linear plant it was designed for.
     """
 
     type: Literal["mrac"] = "mrac"
@@ -124,6 +133,8 @@ class MRACConfig:
     regressor_scaling: Literal["none", "nominal"] = "none"
     reference_model_init: Literal["rest", "plant"] = "rest"
     integrator: Literal["exact", "euler"] = "exact"
+    heading_frame: bool = False
+    drift_compensation: bool = False
     robust: RobustConfig = field(default_factory=RobustConfig)
     alarm_theta_rel: float = 1.0
 
@@ -269,6 +280,104 @@ def wrap_angle(a: float) -> float:
     return np.pi if w == -np.pi else float(w)
 
 
+@dataclass(frozen=True)
+class HeadingFrame:
+    """Where the heading-aligned frame reads and writes: state and input indices, inertia ratio.
+
+    ``att`` = (phi, theta) state indices, ``att_rate`` = (phid, thetad) (None for the rate plant),
+    ``psi`` / ``psi_rate`` the heading and its rate (None for the rate plant), ``inputs`` = the two
+    inputs that act on roll and pitch ((M_x, M_y) or (p, q)), ``ratio`` = b_theta / b_phi of the
+    design plant's B (J_x / J_y for torques, 1 for rates).
+    """
+
+    att: tuple[int, int]
+    att_rate: tuple[int, int] | None
+    psi: int
+    psi_rate: int | None
+    inputs: tuple[int, int]
+    ratio: float
+
+
+def heading_frame_of(plant: LinearPlant) -> HeadingFrame:
+    """The :class:`HeadingFrame` of a design plant (thrust-torque or rate plant)."""
+    names = plant.state_names
+    att = (names.index("phi"), names.index("theta"))
+    att_rate = (names.index("phid"), names.index("thetad")) if "phid" in names else None
+    psi_rate = names.index("psid") if "psid" in names else None
+    rows = att_rate if att_rate is not None else att
+    ratio = float(plant.B[rows[1], 2] / plant.B[rows[0], 1])
+    return HeadingFrame(att=att, att_rate=att_rate, psi=names.index("psi"), psi_rate=psi_rate, inputs=(1, 2),
+                        ratio=ratio)
+
+
+def heading_frame_state(x: np.ndarray, hf: HeadingFrame) -> np.ndarray:
+    """The state in the heading-aligned frame: (phi, theta) rotated by the measured heading psi.
+
+    Linearised at hover (eq. 11) the horizontal accelerations are -g R(psi) [theta, -phi]: the plant at
+    heading psi is the plant at heading 0 with the tilt angles phi' = c phi - s theta,
+    theta' = s phi + c theta (the tilt about the north and east axes). Positions and velocities stay in
+    NED, so nothing depends on how far from the origin the vehicle is; the rates are the exact time
+    derivatives of phi', theta' (the psi_rate term), so the frame may turn at any yaw rate.
+    """
+    out = np.array(x, dtype=float)
+    c, s = np.cos(x[hf.psi]), np.sin(x[hf.psi])
+    i, j = hf.att
+    phi, theta = x[i], x[j]
+    out[i], out[j] = c * phi - s * theta, s * phi + c * theta
+    if hf.att_rate is not None:
+        a, b = hf.att_rate
+        r = x[hf.psi_rate] if hf.psi_rate is not None else 0.0
+        out[a] = c * x[a] - s * x[b] - r * out[j]
+        out[b] = s * x[a] + c * x[b] + r * out[i]
+    return out
+
+
+def heading_frame_input(u: np.ndarray, psi: float, hf: HeadingFrame) -> np.ndarray:
+    """The vehicle's input from the heading-frame input: roll/pitch torques (or rates) rotated back,
+    [M_x, M_y] = J R(psi)^T J^-1 [M_x', M_y'] (J the estimated inertia; the identity ratio for rates)."""
+    out = np.array(u, dtype=float)
+    c, s = np.cos(psi), np.sin(psi)
+    a, b = hf.inputs
+    ua, ub = u[a], u[b]
+    out[a] = c * ua + s * hf.ratio * ub
+    out[b] = -s / hf.ratio * ua + c * ub
+    return out
+
+
+def drift_torque(x: np.ndarray, u: np.ndarray, p: VehicleParams, frame: bool) -> np.ndarray:
+    """The torque [M_x, M_y, M_z] to add to the command *u* so that the roll/pitch/yaw accelerations are
+    those of the hover linearisation (eq. 12 and 14 with Omega_r = 0 and the vehicle at rest).
+
+    Eq. 5 adds to d2phi/dt2 the drift dtheta dpsi (J_y - J_z)/J_x - (J_r/J_x) dtheta Omega_r (and alike
+    for theta and psi); Omega_r is that of the rotor speeds *u* commands (inverse of eq. 4, saturated, on
+    the estimated *p*). A yaw torque needs rotor-speed differences, so Omega_r is large exactly when the
+    heading changes: on the paper's vehicle J_r Omega_r / J_x couples roll and pitch at ~8 1/s, as fast
+    as the loop. With *frame* (the heading-aligned frame of :func:`heading_frame_state`) the terms of the
+    frame's rotation are cancelled too: with phi' = c phi - s theta, theta' = s phi + c theta,
+    d2phi'/dt2 = (c d2phi - s d2theta) - 2 dpsi (s dphi + c dtheta) - d2psi theta' - dpsi^2 phi', and
+    alike for theta' (d2psi from the commanded M_z / J_z).
+    """
+    w = inverse_motor_map(u, p, saturate=True)
+    omega_r = net_rotor_speed(w)
+    phi, theta, psi = x[3], x[4], x[5]
+    phid, thetad, psid = x[9], x[10], x[11]
+    jx, jy, jz, jr = p.jx, p.jy, p.jz, p.jr
+    out = -np.array([
+        jx * (thetad * psid * (jy - jz) / jx - jr / jx * thetad * omega_r),
+        jy * (phid * psid * (jz - jx) / jy + jr / jy * phid * omega_r),
+        jz * (phid * thetad * (jx - jy) / jz),
+    ])
+    if frame:
+        c, s = np.cos(psi), np.sin(psi)
+        php, thp = c * phi - s * theta, s * phi + c * theta
+        psidd = u[3] / jz
+        dmx = jx * (2.0 * psid * (s * phid + c * thetad) + psidd * thp + psid * psid * php)
+        dmy = -jy * (2.0 * psid * (c * phid - s * thetad) + psidd * php - psid * psid * thp)
+        out[0] += c * dmx + s * (jx / jy) * dmy
+        out[1] += -s * (jy / jx) * dmx + c * dmy
+    return out
+
+
 class MRACController:
     """The multivariable LDS-MRAC (eq. 28-46); with ``adapt: false`` the fixed nominal controller.
 
@@ -276,9 +385,15 @@ class MRACController:
     """
 
     def __init__(self, name: str, config: MRACConfig, plant: LinearPlant, rate_hz: float = 250.0,
-                 design: NominalDesign | None = None) -> None:
+                 design: NominalDesign | None = None, vehicle: VehicleParams | None = None) -> None:
         if not rate_hz > 0:
             raise ConfigError(f"rate_hz must be positive, got {rate_hz}")
+        # behind a rate loop (the rate plant) the autopilot compensates the drift itself
+        self.drift = bool(config.drift_compensation and plant.kind == "thrust-torque")
+        if self.drift and vehicle is None:
+            raise ConfigError("drift_compensation needs the estimated vehicle parameters (MRACController(..., "
+                              "vehicle=...))")
+        self.vehicle = vehicle
         self.name = name
         self.config = config
         self.plant = plant
@@ -301,6 +416,7 @@ class MRACController:
         self.mask = self._build_mask()
         self.gamma_theta = self._regressor_gains()
         self._theta_scale = self._projection_scale()
+        self.frame = heading_frame_of(plant) if config.heading_frame else None
         self.psi_index = plant.state_names.index("psi") if "psi" in plant.state_names else None
         self.psi_output = plant.output_names.index("psi") if "psi" in plant.output_names else None
         self.y_hat = plant.C @ plant.x_hat
@@ -364,7 +480,10 @@ class MRACController:
         self.lambdas = [v.copy() for v in self.lambda0]
         for flt in (self.zeta_filter, self.phi_filter, *self.ebar_filters):
             flt.reset()
-        x_dev = self._deviation(np.asarray(x, dtype=float), None)
+        x = np.asarray(x, dtype=float)
+        if self.frame is not None:
+            x = heading_frame_state(x, self.frame)
+        x_dev = self._deviation(x, None)
         for i, (rm, l) in enumerate(zip(self.ref_models, self.degrees)):
             if self.config.reference_model_init == "plant":
                 c = self.plant.C[i]
@@ -393,7 +512,10 @@ class MRACController:
     def step(self, t: float, x: np.ndarray, ref: ReferenceSample) -> ControlOutput:
         """One period: signals of eq. 35-41 at t, update of eq. 42-44 over the last period, input u."""
         cfg = self.config
-        x = np.asarray(x, dtype=float)
+        x = x_in = np.asarray(x, dtype=float)
+        psi_meas = float(x[self.psi_index]) if self.psi_index is not None else 0.0
+        if self.frame is not None:
+            x = heading_frame_state(x, self.frame)
         psi_ref = None
         if self.psi_output is not None:
             psi_ref = float(ref.derivs[self.psi_output, 0])
@@ -413,7 +535,12 @@ class MRACController:
         self._u_prev_dev = u_dev
         diag.setdefault("theta_dev_norm", float(np.linalg.norm(self.theta - self.theta0)))
         diag.setdefault("alarm", 0.0)
-        return ControlOutput(u=self.plant.u_hat + u_dev, y=y_dev + self.y_hat, y_m=y_m + self.y_hat, e=e, r=r,
+        u = self.plant.u_hat + u_dev
+        if self.frame is not None:
+            u = heading_frame_input(u, psi_meas, self.frame)
+        if self.drift:
+            u = u + np.concatenate([[0.0], drift_torque(x_in, u, self.vehicle, self.frame is not None)])
+        return ControlOutput(u=u, y=y_dev + self.y_hat, y_m=y_m + self.y_hat, e=e, r=r,
                              diagnostics=diag)
 
     # -- adaptive law -------------------------------------------------------------------------------
