@@ -16,17 +16,49 @@ from typing import Any, Literal
 import numpy as np
 
 from quad_offboard.config import ConfigError, build_dataclass, load_yaml, resolve_config
+from quad_offboard.vehicle.environment import DragConfig, NoiseConfig, WindConfig
 
 EventKind = Literal["force_pulse", "force_step", "torque_pulse", "torque_step", "mass_step", "motor_efficiency"]
 
 
 @dataclass(frozen=True)
 class TruthSpec:
-    """The true plant relative to the controller's estimates (paper §5: m and J at 110 %)."""
+    """The true plant relative to the controller's estimates (paper §5: m and J at 110 %), and what
+    surrounds it (issue 8: the in-process truth as rich as the SITL's).
+
+    ``motor_tau_s`` a first-order rotor-speed lag; ``drag`` body-axis drag on the air-relative velocity;
+    ``wind`` a mean NED wind plus Dryden gusts (it acts through ``drag`` only, so it needs a translational
+    drag coefficient); ``noise`` white noise on the state the controller reads (position, velocity,
+    attitude, gyro); ``delay_s`` the age of that state (the controller sees the truth of ``delay_s`` ago,
+    quantised to physics steps); ``seed`` the random streams of the gusts and the noise. The models are
+    the SITL's (:mod:`quad_offboard.vehicle.environment`). None means "the simulator's own": in-process
+    ideal motors, no drag, still air, exact and current state, seed 0; in the SITL its ``physics:``
+    settings (there a value given here replaces the physics one, ``delay_s`` its ``latency_s``).
+    """
 
     vehicle: str = "paper"
     mass_scale: float = 1.0
     inertia_scale: float = 1.0
+    motor_tau_s: float | None = None
+    drag: DragConfig | None = None
+    wind: WindConfig | None = None
+    noise: NoiseConfig | None = None
+    delay_s: float | None = None
+    seed: int | None = None
+
+    def __post_init__(self) -> None:
+        if not self.mass_scale > 0 or not self.inertia_scale > 0:
+            raise ConfigError(f"truth: mass_scale and inertia_scale must be positive, got {self.mass_scale}, "
+                              f"{self.inertia_scale}")
+        if self.motor_tau_s is not None and self.motor_tau_s < 0:
+            raise ConfigError(f"truth.motor_tau_s: must be >= 0 (0 = ideal motors), got {self.motor_tau_s}")
+        if self.delay_s is not None and not 0 <= self.delay_s <= 1.0:
+            raise ConfigError(f"truth.delay_s: must be in [0, 1] s, got {self.delay_s}")
+        if self.wind is not None and self.wind.active and (self.drag is None or not self.drag.translational):
+            # the same rule as the SITL's physics config: wind without drag would silently do nothing
+            raise ConfigError("truth.wind: the wind acts through drag, but truth.drag has no linear_n_s_m or "
+                              "quadratic_n_s2_m2 coefficient; set one (e.g. drag: {linear_n_s_m: [0.3, 0.3, "
+                              "0.5]}) or remove the wind")
 
 
 @dataclass(frozen=True)

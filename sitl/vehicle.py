@@ -17,7 +17,9 @@ Per physics sub-step (``physics_rate_hz``) the commanded wrench u = [F_z, M_x, M
    tilted, or a near-ground tilt beyond ``crash_tilt_deg``, is a crash (``crashed``, ``crash_reason``).
 
 Steps 1-4 are the compiled truth stepper of :mod:`quad_offboard.vehicle.truth` (issue 7), the same
-kernels ``quad_offboard simulate`` integrates (there with ideal motors, no drag and no wind). A step call
+kernels ``quad_offboard simulate`` integrates (there with the scenario's ``truth:`` options, by default
+ideal motors, no drag and no wind). A scenario's ``truth:`` options replace the ``physics:`` ones here
+(:func:`with_truth_options`), so it flies the same environment in both. A step call
 runs them once for all its sub-steps while the vehicle is airborne above ``crash_tilt_height_m``; on the
 ground, held, crashed or near the ground each sub-step goes through the same kernels one by one so that
 step 5 is checked after every sub-step.
@@ -38,6 +40,7 @@ from scipy.spatial.transform import Rotation
 from quad_offboard.config import ConfigError, build_dataclass
 from quad_offboard.scenario import Disturbance, Event, TruthSpec, disturbance_at
 from quad_offboard.vehicle import VehicleParams, euler_rates_to_body_rates, rotation_matrix
+from quad_offboard.vehicle.environment import DragConfig, DrydenWind, NoiseConfig, WindConfig
 from quad_offboard.vehicle.truth import (
     OUT_ACCEL,
     OUT_U,
@@ -51,49 +54,14 @@ from quad_offboard.vehicle.truth import (
     truth_rk4,
     truth_substeps,
 )
-from sitl.wind import DrydenWind, WindConfig
 
 GRAVITY_NED = np.array([0.0, 0.0, 1.0])
 
-
-@dataclass(frozen=True)
-class DragConfig:
-    """Aerodynamic drag (``physics.drag``): off by default so the truth model is eq. 5 exactly.
-
-    Force in the body frame on the air-relative velocity v_b: ``-linear_n_s_m * v_b -
-    quadratic_n_s2_m2 * |v_b| v_b`` (per body axis x, y, z); moment ``-angular_nm_s_rad * (p, q, r)``.
-    Wind acts on the vehicle only through this drag.
-    """
-
-    linear_n_s_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    quadratic_n_s2_m2: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    angular_nm_s_rad: tuple[float, float, float] = (0.0, 0.0, 0.0)
-
-    def __post_init__(self) -> None:
-        for name in ("linear_n_s_m", "quadratic_n_s2_m2", "angular_nm_s_rad"):
-            if any(c < 0 for c in getattr(self, name)):
-                raise ConfigError(f"drag.{name}: coefficients must be >= 0, got {list(getattr(self, name))}")
-
-    @property
-    def translational(self) -> bool:
-        return any(self.linear_n_s_m) or any(self.quadratic_n_s2_m2)
-
-
-@dataclass(frozen=True)
-class NoiseConfig:
-    """Standard deviations of white sensor noise (``physics.noise``); 0 = perfect sensors."""
-
-    position_m: float = 0.0
-    velocity_m_s: float = 0.0
-    attitude_rad: float = 0.0
-    gyro_rad_s: float = 0.0
-    accel_m_s2: float = 0.0
-
-    def __post_init__(self) -> None:
-        for f in dataclasses.fields(self):
-            if getattr(self, f.name) < 0:
-                raise ConfigError(f"noise.{f.name}: standard deviation must be >= 0, "
-                                  f"got {getattr(self, f.name)}")
+# DragConfig, NoiseConfig, WindConfig and DrydenWind: one model shared with the in-process simulation
+# (quad_offboard.vehicle.environment), importable from here as before
+__all__ = ["DragConfig", "DrydenWind", "GroundConfig", "HomeConfig", "Measurement", "NoiseConfig",
+           "SitlPhysicsConfig", "TruthVehicle", "WindConfig", "euler_to_quaternion", "physics_config_from_dict",
+           "with_truth_options"]
 
 
 @dataclass(frozen=True)
@@ -163,6 +131,20 @@ def physics_config_from_dict(data: dict | None, where: str = "physics") -> SitlP
     return build_dataclass(SitlPhysicsConfig, data or {}, where=where)
 
 
+def with_truth_options(config: SitlPhysicsConfig, truth: TruthSpec) -> SitlPhysicsConfig:
+    """*config* with the options a scenario's ``truth:`` sets (None there: keep the physics value), so a
+    scenario flies the same motor lag, drag, wind, noise and delay (as ``latency_s``) in the SITL as
+    in-process (issue 8)."""
+    changes = {name: getattr(truth, name) for name in ("motor_tau_s", "drag", "wind", "noise", "seed")
+               if getattr(truth, name) is not None}
+    if truth.delay_s is not None:
+        changes["latency_s"] = truth.delay_s
+    try:
+        return dataclasses.replace(config, **changes) if changes else config
+    except ConfigError as exc:
+        raise ConfigError(f"scenario truth options on the SITL physics: {exc}") from exc
+
+
 @dataclass(frozen=True)
 class Measurement:
     """What the autopilot's sensors/estimator report at ``time_s`` (simulated seconds since start).
@@ -198,7 +180,8 @@ class TruthVehicle:
                  config: SitlPhysicsConfig | None = None, events: tuple[Event, ...] | list[Event] = (),
                  seed: int | None = None) -> None:
         truth = truth or TruthSpec()
-        self.config = config or SitlPhysicsConfig()
+        # a scenario's truth options (motor lag, drag, wind, noise, delay, seed) replace the physics ones
+        self.config = with_truth_options(config or SitlPhysicsConfig(), truth)
         self.estimated = estimated
         #: the true plant (eq. 5 parameters)
         self.params = estimated.scaled(truth.mass_scale, truth.inertia_scale)

@@ -180,19 +180,21 @@ def test_disturbance_rows_and_schedule_equal_disturbance_at():
         assert got.shape[0] == 1 or len(np.unique(got, axis=0)) > 1
 
 
-# figures of `simulate` before issue 7 (the Python RK4 truth), recorded with the readable code
-REFERENCE_RMS_LAST4S_M = {("circle", "recommended"): 0.0002833530543574072, ("circle", "fixed"): 0.010879709770526729,
-                          ("payload", "fixed"): 0.01087998319575577, ("waypoints", "fixed"): 0.0027767080984923437}
+# figures of `simulate` with the paper's law as printed (a preset that never changes), recorded when the
+# compiled truth replaced the Python RK4 one: they pin the truth model, not a tuning
+REFERENCE_FIGURES = {("elevation", "steady_state_error_m"): 0.19295516856513917,
+                     ("elevation-persistent", "disturbance_peak_m"): 0.8977107893428837,
+                     ("waypoints", "rms_error_last4s_m"): 0.003742341151844458}
 
 
-@pytest.mark.parametrize(("scenario", "preset"), sorted(REFERENCE_RMS_LAST4S_M))
-def test_simulate_figures_unchanged(scenario, preset):
+@pytest.mark.parametrize(("scenario", "metric"), sorted(REFERENCE_FIGURES))
+def test_simulate_figures_unchanged(scenario, metric):
     sc = load_scenario(scenario)
     est = load_vehicle(sc.truth.vehicle)
-    rec = simulate(sc, build_controller(preset, est, heading_rad=np.radians(sc.heading_deg)), estimated=est)
+    rec = simulate(sc, build_controller("paper", est, heading_rad=np.radians(sc.heading_deg)), estimated=est)
     m = compute_metrics(rec)
     assert not m["diverged"]
-    assert m["rms_error_last4s_m"] == pytest.approx(REFERENCE_RMS_LAST4S_M[(scenario, preset)], rel=1e-8)
+    assert m[metric] == pytest.approx(REFERENCE_FIGURES[(scenario, metric)], rel=1e-8)
 
 
 def test_sitl_truth_uses_the_same_stepper_as_simulate():

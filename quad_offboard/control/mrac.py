@@ -42,6 +42,15 @@ import numpy as np
 
 from quad_offboard.config import ConfigError
 from quad_offboard.control.base import ControlOutput, ReferenceSample
+from quad_offboard.control.disturbance import (
+    DS_TAU,
+    N_DS,
+    observer_constants,
+    observer_record,
+    observer_reset,
+    observer_update,
+    tilt_shift,
+)
 from quad_offboard.control.filters import VectorFilter, monic_power
 from quad_offboard.design import NominalDesign, nominal_design
 from quad_offboard.design.lds import lds_decomposition, ldu_decomposition
@@ -113,6 +122,10 @@ class MRACConfig:
     linearisation leaves out of the rotational dynamics, :func:`drift_torque` (eq. 5's inertial and
     rotor-gyroscopic terms, and in the heading frame the terms of its rotation), on the estimated
     parameters; the adaptive law then sees the linear plant it was designed for.
+    ``dob_force_bandwidth`` / ``dob_torque_bandwidth`` (rad/s, 0 = off): the disturbance observer of
+    :mod:`quad_offboard.control.disturbance` (external force moved into the tilt the controller sees,
+    external torque subtracted from the command; needs ``heading_frame``; the torque part only on the
+    thrust-torque plant).
     """
 
     type: Literal["mrac"] = "mrac"
@@ -135,6 +148,8 @@ class MRACConfig:
     integrator: Literal["exact", "euler"] = "exact"
     heading_frame: bool = False
     drift_compensation: bool = False
+    dob_force_bandwidth: float = 0.0
+    dob_torque_bandwidth: float = 0.0
     robust: RobustConfig = field(default_factory=RobustConfig)
     alarm_theta_rel: float = 1.0
 
@@ -151,6 +166,11 @@ class MRACConfig:
             raise ConfigError(f"gamma entries must be positive (eq. 18), got {self.gamma}")
         if self.alarm_theta_rel <= 0:
             raise ConfigError("alarm_theta_rel must be positive")
+        if self.dob_force_bandwidth < 0 or self.dob_torque_bandwidth < 0:
+            raise ConfigError("dob_force_bandwidth and dob_torque_bandwidth must be >= 0 rad/s (0 = off)")
+        if (self.dob_force_bandwidth > 0 or self.dob_torque_bandwidth > 0) and not self.heading_frame:
+            raise ConfigError("the disturbance observer (dob_*_bandwidth) works in the heading-aligned frame: "
+                              "set heading_frame: true")
 
 
 @dataclass(frozen=True)
@@ -394,6 +414,14 @@ class MRACController:
             raise ConfigError("drift_compensation needs the estimated vehicle parameters (MRACController(..., "
                               "vehicle=...))")
         self.vehicle = vehicle
+        self.dob_dc: np.ndarray | None = None
+        if config.dob_force_bandwidth > 0 or config.dob_torque_bandwidth > 0:
+            if vehicle is None:
+                raise ConfigError("the disturbance observer needs the estimated vehicle parameters")
+            self.dob_dc = observer_constants(vehicle, 1.0 / float(rate_hz), config.dob_force_bandwidth,
+                                             config.dob_torque_bandwidth if plant.kind == "thrust-torque" else 0.0)
+        self.dob_ds = np.zeros(N_DS)
+        observer_reset(self.dob_ds)
         self.name = name
         self.config = config
         self.plant = plant
@@ -493,6 +521,7 @@ class MRACController:
                 rm.reset()
         self._u_prev_dev: np.ndarray | None = None
         self._alarm_latched = False
+        observer_reset(self.dob_ds)
         self.t0 = float(t)
 
     def _deviation(self, x: np.ndarray, psi_ref: float | None) -> np.ndarray:
@@ -514,8 +543,16 @@ class MRACController:
         cfg = self.config
         x = x_in = np.asarray(x, dtype=float)
         psi_meas = float(x[self.psi_index]) if self.psi_index is not None else 0.0
+        dob = self.dob_dc
+        if dob is not None:
+            observer_update(dob, self.dob_ds, np.ascontiguousarray(x_in))
         if self.frame is not None:
             x = heading_frame_state(x, self.frame)
+        if dob is not None:
+            # the estimated horizontal force out of the plant the controller sees (disturbance.py)
+            dphi, dtheta = tilt_shift(dob, self.dob_ds)
+            x[self.frame.att[0]] += dphi
+            x[self.frame.att[1]] += dtheta
         psi_ref = None
         if self.psi_output is not None:
             psi_ref = float(ref.derivs[self.psi_output, 0])
@@ -538,8 +575,14 @@ class MRACController:
         u = self.plant.u_hat + u_dev
         if self.frame is not None:
             u = heading_frame_input(u, psi_meas, self.frame)
+        m_drift = np.zeros(3)
         if self.drift:
-            u = u + np.concatenate([[0.0], drift_torque(x_in, u, self.vehicle, self.frame is not None)])
+            m_drift = drift_torque(x_in, u, self.vehicle, self.frame is not None)
+            u = u + np.concatenate([[0.0], m_drift])
+        if dob is not None:
+            if self.plant.kind == "thrust-torque":
+                u[1:4] -= self.dob_ds[DS_TAU : DS_TAU + 3]
+            observer_record(self.dob_ds, np.ascontiguousarray(x_in), u, m_drift)
         return ControlOutput(u=u, y=y_dev + self.y_hat, y_m=y_m + self.y_hat, e=e, r=r,
                              diagnostics=diag)
 

@@ -13,7 +13,10 @@ inside are single-threaded, so a campaign runs one such process per machine, or 
 What is precomputed in Python, once per distinct item: the desired outputs and their derivatives of each
 trajectory at every tick (eq. 24 needs up to the snap), the event rows of each scenario at every physics
 sub-step, the controller design of each (preset, heading). Per vehicle the parameter draw sets the true
-plant (mass and inertia scales, motor lag, a steady force, rotor efficiencies).
+plant (mass and inertia scales, a steady force, rotor efficiencies) and its environment (motor lag, drag,
+wind and gusts, sensor noise, measurement delay, seed; by default the scenario's ``truth:`` options); the
+gust and noise streams are drawn in Python (:mod:`quad_offboard.sim.environment`), as ``simulate``'s
+Python loop draws them.
 
 Results: the path metrics of :mod:`quad_offboard.metrics` computed on the fly (RMS of the horizontal
 error and of the altitude error over the last 4 s, maximum horizontal error) and the divergence cause
@@ -24,6 +27,7 @@ vehicle as a :class:`~quad_offboard.logs.controller_log.FlightRecord`, identical
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import dataclass, field
@@ -35,10 +39,12 @@ from quad_offboard.control.fast import DIAGNOSTIC_NAMES, N_DIAG, FastMRACControl
 from quad_offboard.jit import JIT_AVAILABLE, njit, prange
 from quad_offboard.logs.controller_log import TIMING_FIELDS, FlightRecord
 from quad_offboard.metrics import LAST_WINDOW_S, metric_spec
-from quad_offboard.scenario import Scenario, disturbance_rows, load_scenario
+from quad_offboard.scenario import Scenario, TruthSpec, disturbance_rows, load_scenario
+from quad_offboard.sim.environment import TruthOptions, initial_rotor_speeds, measure_state
 from quad_offboard.vehicle.dynamics import INPUT_NAMES, OUTPUT_INDICES
+from quad_offboard.vehicle.environment import DragConfig, NoiseConfig, WindConfig
 from quad_offboard.vehicle.params import VehicleParams, load_vehicle
-from quad_offboard.vehicle.truth import D_EFF, D_FORCE, N_OUT, N_WIND, truth_constants, truth_substeps
+from quad_offboard.vehicle.truth import D_EFF, D_FORCE, N_OUT, truth_constants, truth_substeps
 
 #: Divergence causes (codes of the compiled loop), as :func:`quad_offboard.sim.closed_loop.divergence`.
 CAUSES = (None, "non-finite state", "position beyond 100 m", "tilt beyond 80 deg")
@@ -53,28 +59,43 @@ N_RES = 8
 class Draw:
     """One vehicle's departure from its scenario's truth (a parameter draw of a campaign).
 
-    ``mass_scale`` / ``inertia_scale`` replace the scenario's truth scales when given; ``motor_tau_s``
-    is a first-order motor lag (0: ideal, as ``simulate``); ``force_ned`` a steady external force (N)
-    from ``force_from_s``; ``rotor_efficiency`` scales each rotor's thrust from ``efficiency_from_s``.
+    ``mass_scale`` / ``inertia_scale`` replace the scenario's truth scales when given; ``force_ned`` is a
+    steady external force (N) from ``force_from_s``; ``rotor_efficiency`` scales each rotor's thrust from
+    ``efficiency_from_s``. The environment (issue 8; None: the scenario's ``truth:`` option, whose own
+    None is the in-process default): ``motor_tau_s`` a first-order motor lag (0: ideal), ``drag``,
+    ``wind`` (mean + Dryden gusts, through the drag), ``noise`` sensor noise, ``delay_s`` measurement
+    delay, ``seed`` the gust and noise streams (:class:`quad_offboard.sim.environment.TruthOptions`).
     """
 
     mass_scale: float | None = None
     inertia_scale: float | None = None
-    motor_tau_s: float = 0.0
+    motor_tau_s: float | None = None
     force_ned: tuple[float, float, float] = (0.0, 0.0, 0.0)
     force_from_s: float = 0.0
     rotor_efficiency: tuple[float, float, float, float] = (1.0, 1.0, 1.0, 1.0)
     efficiency_from_s: float = 0.0
+    drag: DragConfig | None = None
+    wind: WindConfig | None = None
+    noise: NoiseConfig | None = None
+    delay_s: float | None = None
+    seed: int | None = None
 
     def __post_init__(self) -> None:
         for name in ("mass_scale", "inertia_scale"):
             v = getattr(self, name)
             if v is not None and not v > 0:
                 raise ValueError(f"{name} must be positive, got {v}")
-        if self.motor_tau_s < 0:
+        if self.motor_tau_s is not None and self.motor_tau_s < 0:
             raise ValueError(f"motor_tau_s must be >= 0, got {self.motor_tau_s}")
+        if self.delay_s is not None and not 0 <= self.delay_s <= 1.0:
+            raise ValueError(f"delay_s must be in [0, 1] s, got {self.delay_s}")
         if any(not 0 < e <= 1.5 for e in self.rotor_efficiency):
             raise ValueError(f"rotor_efficiency entries must be in (0, 1.5], got {self.rotor_efficiency}")
+
+    def options(self, truth: TruthSpec) -> TruthOptions:
+        """The environment of this draw on a scenario's *truth*."""
+        return TruthOptions.of(truth, motor_tau_s=self.motor_tau_s, drag=self.drag, wind=self.wind,
+                               noise=self.noise, delay_s=self.delay_s, seed=self.seed)
 
 
 @dataclass(frozen=True)
@@ -105,10 +126,15 @@ class BatchResult:
     def as_dict(self) -> dict[str, Any]:
         sc = self.job.scenario
         return {"scenario": sc if isinstance(sc, str) else sc.name, "preset": self.job.preset,
-                **{k: getattr(self.job.draw, k) for k in self.job.draw.__dataclass_fields__},
+                **{k: _plain(getattr(self.job.draw, k)) for k in self.job.draw.__dataclass_fields__},
                 "rms_error_last4s_m": self.rms_error_last4s_m, "altitude_rms_last4s_m": self.altitude_rms_last4s_m,
                 "max_error_m": self.max_error_m, "diverged": self.diverged, "divergence": self.divergence,
                 "diverged_at_s": self.diverged_at_s}
+
+
+def _plain(v: Any) -> Any:
+    """A draw field as JSON-friendly data (nested configs as mappings)."""
+    return dataclasses.asdict(v) if dataclasses.is_dataclass(v) and not isinstance(v, type) else v
 
 
 @njit(cache=True)
@@ -126,16 +152,18 @@ def _divergence_code(x: np.ndarray) -> int:
 
 @njit(cache=True)
 def fly_one(cf, ci, st, tc, x, rotors, derivs, dist, n_ticks, n_sub, physics_hz, stop_on_divergence,
-            t_last_from, ctrl_out, truth_out, res, rec_x, rec_out, record):
+            t_last_from, ctrl_out, truth_out, res, rec_x, rec_out, record, wind, noise, measure_mode, n_delay):
     """One vehicle's whole flight (the loop of ``simulate``), in place; see the module docstring.
 
     *derivs* (n_ticks, m, kd) desired outputs' derivatives per tick; *dist* (n_ticks * n_sub or 1, 11)
-    event rows per sub-step; *res* the result row; with *record* every tick's state and controller
+    event rows per sub-step; *wind* (n_ticks * n_sub or 1, 3) wind per sub-step; *noise* (n_ticks or 1,
+    12) sensor noise per tick, applied by :func:`quad_offboard.sim.environment.measure_state` in
+    *measure_mode*; *n_delay* the measurement delay in physics steps (the controller reads the truth of
+    that many steps ago); *res* the result row; with *record* every tick's true state and controller
     output go to *rec_x* (n_ticks, 12) and *rec_out* (n_ticks, len(ctrl_out)).
     """
     m = derivs.shape[1]
     dt = 1.0 / physics_hz
-    no_wind = np.zeros((1, N_WIND))
     for j in range(N_RES):
         res[j] = 0.0
     res[R_T_DIV] = -1.0
@@ -146,17 +174,28 @@ def fly_one(cf, ci, st, tc, x, rotors, derivs, dist, n_ticks, n_sub, physics_hz,
         res[R_T_DIV] = 0.0
         if stop_on_divergence or cause == 1:
             return
-    nd = dist.shape[0]
+    nd, nw, nn = dist.shape[0], wind.shape[0], noise.shape[0]
+    ring = n_delay + 1
+    # the truth of the last n_delay + 1 physics steps (step s at s % ring); before t = 0 the initial state
+    hist = np.empty((ring, 12))
+    for i in range(ring):
+        for j in range(12):
+            hist[i, j] = x[j]
+    xm = np.empty(12)
     for k in range(n_ticks):
         t = (k * n_sub) / physics_hz  # as simulate's clock, so both sample the same instants
-        mrac_step(cf, ci, st, x, derivs[k], ctrl_out)
+        if n_delay == 0:
+            measure_state(x, noise[k if nn > 1 else 0], measure_mode, xm)
+        else:
+            measure_state(hist[(k * n_sub - n_delay) % ring], noise[k if nn > 1 else 0], measure_mode, xm)
+        mrac_step(cf, ci, st, xm, derivs[k], ctrl_out)
         if record:
             for j in range(12):
                 rec_x[k, j] = x[j]
             for j in range(ctrl_out.shape[0]):
                 rec_out[k, j] = ctrl_out[j]
         res[R_TICKS] = k + 1
-        # horizontal and altitude error against y_d = [z, y, x, psi]
+        # horizontal and altitude error of the true state against y_d = [z, y, x, psi]
         d = derivs[k]
         ex, ey, ez = x[0] - d[2, 0], x[1] - d[1, 0], x[2] - d[0, 0]
         eh = math.sqrt(ex * ex + ey * ey)
@@ -169,7 +208,17 @@ def fly_one(cf, ci, st, tc, x, rotors, derivs, dist, n_ticks, n_sub, physics_hz,
         if k == n_ticks - 1:
             break
         rows = dist[k * n_sub : (k + 1) * n_sub] if nd > 1 else dist[0:1]
-        truth_substeps(tc, x, rotors, ctrl_out[0:m], rows, no_wind, dt, n_sub, truth_out)
+        winds = wind[k * n_sub : (k + 1) * n_sub] if nw > 1 else wind[0:1]
+        if n_delay == 0:
+            truth_substeps(tc, x, rotors, ctrl_out[0:m], rows, winds, dt, n_sub, truth_out)
+        else:
+            # sub-step by sub-step to keep the history (bit-equal to one call of n_sub sub-steps)
+            for j in range(n_sub):
+                truth_substeps(tc, x, rotors, ctrl_out[0:m], rows[j : j + 1] if nd > 1 else rows,
+                               winds[j : j + 1] if nw > 1 else winds, dt, 1, truth_out)
+                s = (k * n_sub + j + 1) % ring
+                for i in range(12):
+                    hist[s, i] = x[i]
         now = _divergence_code(x)
         if now != 0 and res[R_CAUSE] == 0:
             res[R_CAUSE] = now
@@ -182,13 +231,38 @@ def fly_one(cf, ci, st, tc, x, rotors, derivs, dist, n_ticks, n_sub, physics_hz,
 
 @njit(parallel=True, cache=True)
 def _fly_all(CF, CI, ST, TC, X, ROT, DERIVS, traj_of, DIST, dist_of, n_ticks, n_sub, physics_hz,
-             stop_on_divergence, t_last_from, COUT, TOUT, RES, REC_X, REC_OUT, record):
+             stop_on_divergence, t_last_from, COUT, TOUT, RES, REC_X, REC_OUT, record, WIND, wind_of, NOISE,
+             noise_of, MODE, DELAY):
     n = CF.shape[0]
     for v in prange(n):
         rv = v * int(record)  # the record arrays have one row when nothing is recorded
         fly_one(CF[v], CI[v], ST[v], TC[v], X[v], ROT[v], DERIVS[traj_of[v]], DIST[dist_of[v]], n_ticks,
                 n_sub, physics_hz, stop_on_divergence, t_last_from, COUT[v], TOUT[v], RES[v], REC_X[rv],
-                REC_OUT[rv], record)
+                REC_OUT[rv], record, WIND[wind_of[v]], NOISE[noise_of[v]], MODE[v], DELAY[v])
+
+
+N_WIND_ROW = 3
+
+
+def _tables(arrays: list[np.ndarray | None], key, opts: list[TruthOptions], width: int,
+            length: int) -> tuple[np.ndarray, np.ndarray]:
+    """Stack per-vehicle stream arrays (None: nothing, one zero row) into one (n_tables, rows, width)
+    array and the table index of each vehicle; equal keys share a table. A one-row (constant) table is
+    kept at one row when all are constant, else repeated to *length* rows (one shape for the stack)."""
+    ids: dict[Any, int] = {}
+    tables: list[np.ndarray] = []
+    of = np.zeros(len(arrays), dtype=np.int64)
+    for v, (a, o) in enumerate(zip(arrays, opts)):
+        k = key(o) if a is not None else None
+        if k not in ids:
+            ids[k] = len(tables)
+            tables.append(np.zeros((1, width)) if a is None else a)
+        of[v] = ids[k]
+    rows = max(t.shape[0] for t in tables)
+    if rows > 1:
+        rows = max(rows, max(1, length))
+        tables = [np.repeat(t, rows, axis=0) if t.shape[0] == 1 else t for t in tables]
+    return np.ascontiguousarray(np.stack(tables)), of
 
 
 def _scenario(s: str | Scenario) -> Scenario:
@@ -261,12 +335,25 @@ def run_batch(jobs: list[BatchJob], *, rate_hz: float = 250.0, physics_hz: float
     CI = np.zeros((n, nci), dtype=np.int64)
     ST = np.zeros((n, nst))
     X = np.zeros((n, 12))
+    # the environment of each vehicle (issue 8): its random streams drawn here, once per distinct
+    # (options, length), exactly as simulate's Python loop draws them
+    opts = [job.draw.options(sc.truth) for job, sc in zip(jobs, scenarios)]
+    n_steps = (n_ticks - 1) * n_sub
+    WIND, wind_of = _tables([o.wind_rows(physics_hz, n_steps) if o.wind is not None and o.wind.active else None
+                             for o in opts], lambda o: (o.wind, o.seed), opts, N_WIND_ROW, n_steps)
+    NOISE, noise_of = _tables([o.noise_rows(n_ticks) if o.measure_mode() else None for o in opts],
+                              lambda o: (o.noise, o.seed), opts, 12, n_ticks)
+    MODE = np.array([o.measure_mode() for o in opts], dtype=np.int64)
+    DELAY = np.array([o.delay_steps(physics_hz) for o in opts], dtype=np.int64)
+    xm0 = np.zeros(12)
     for v, (c, sc) in enumerate(zip(ctrls, scenarios)):
         CF[v, : c.cf.size] = c.cf
         CI[v, : c.ci.size] = c.ci
         x0 = sc.initial_state.as_state()
         X[v] = x0
-        c.reset(0.0, x0)
+        # the controller starts from what it reads at t = 0, as in simulate's Python loop
+        measure_state(np.ascontiguousarray(x0), NOISE[noise_of[v], 0], int(MODE[v]), xm0)
+        c.reset(0.0, xm0.copy())
         ST[v, : c.st.size] = c.st
 
     # references per distinct trajectory, events per distinct (scenario events, draw)
@@ -310,8 +397,9 @@ def run_batch(jobs: list[BatchJob], *, rate_hz: float = 250.0, physics_hz: float
         d = job.draw
         ms = sc.truth.mass_scale if d.mass_scale is None else d.mass_scale
         js = sc.truth.inertia_scale if d.inertia_scale is None else d.inertia_scale
-        TC[v] = truth_constants(base.scaled(ms, js), d.motor_tau_s)
-    ROT = np.zeros((n, 4))
+        TC[v] = truth_constants(base.scaled(ms, js), opts[v].motor_tau_s, opts[v].drag)
+    # rotors at hover speed: the controller takes over a flying vehicle (matters with motor lag only)
+    ROT = np.stack([initial_rotor_speeds(TC[v]) for v in range(n)])
     COUT = np.zeros((n, n_out))
     TOUT = np.zeros((n, N_OUT))
     RES = np.zeros((n, N_RES))
@@ -321,7 +409,8 @@ def run_batch(jobs: list[BatchJob], *, rate_hz: float = 250.0, physics_hz: float
     t_last_from = t_end - LAST_WINDOW_S if t_end >= LAST_WINDOW_S else math.inf
     t1 = time.perf_counter()
     _fly_all(CF, CI, ST, TC, X, ROT, DERIVS, traj_of, DIST, dist_of, n_ticks, n_sub, physics_hz,
-             stop_on_divergence, t_last_from, COUT, TOUT, RES, REC_X, REC_OUT, record)
+             stop_on_divergence, t_last_from, COUT, TOUT, RES, REC_X, REC_OUT, record, WIND, wind_of, NOISE,
+             noise_of, MODE, DELAY)
     t2 = time.perf_counter()
     # the live controller objects follow the flown state (theta, psi ... after the flight)
     for v, c in enumerate(ctrls):

@@ -11,11 +11,19 @@ net rotor speed Omega_r of the gyroscopic term from the same rotor speeds. For t
 commanded body rates pass through the PX4-like :class:`quad_offboard.sim.rate_loop.RateLoop` first.
 
 The truth is integrated by the compiled stepper of :mod:`quad_offboard.vehicle.truth` (issue 7), the
-same kernels as the SITL's :class:`sitl.vehicle.TruthVehicle` with ideal motors (motor_tau 0), no drag and
-no wind, and no ground: ``simulate`` is the SITL's truth, not a second copy. Events are sampled at the
-middle of each physics sub-step, as in the SITL (an event time on a sub-step boundary is then not moved
-by a rounding error in t). Without numba (or with ``QUAD_OFFBOARD_NO_JIT=1``) the same kernels run as
-plain Python, slower.
+same kernels as the SITL's :class:`sitl.vehicle.TruthVehicle`, without ground: ``simulate`` is the SITL's
+truth, not a second copy. Events are sampled at the middle of each physics sub-step, as in the SITL (an
+event time on a sub-step boundary is then not moved by a rounding error in t). Without numba (or with
+``QUAD_OFFBOARD_NO_JIT=1``) the same kernels run as plain Python, slower.
+
+A scenario's ``truth:`` options (issue 8; :class:`quad_offboard.sim.environment.TruthOptions`, the SITL's
+models of :mod:`quad_offboard.vehicle.environment`) add a first-order motor lag, drag, a mean wind with
+Dryden gusts (through the drag), white sensor noise and a measurement delay; by default there is none of
+them (ideal motors, eq. 5 exactly, the exact current state). The gusts of every sub-step and the noise of
+every tick are drawn before the flight, so the Python loop here and the compiled loop
+(:func:`quad_offboard.sim.batch.fly_one`) consume the same numbers and stay bit-equal. The controller reads
+the noisy, delayed state; the record, the metrics and the divergence check see the truth. The rate plant's
+PX4-like rate loop (on board, fast) reads the true state.
 
 A run that leaves a 100 m box or tilts beyond 80 deg is marked ``diverged`` (with the cause and the
 time, checked at the end of every controller period) and, by default, flown on to the end of the
@@ -37,6 +45,7 @@ from quad_offboard.control.base import Controller, ControlOutput
 from quad_offboard.logs.controller_log import TIMING_FIELDS, ControllerLogWriter, FlightRecord
 from quad_offboard.metrics import metric_spec
 from quad_offboard.scenario import Scenario
+from quad_offboard.sim.environment import TruthOptions, initial_rotor_speeds, measure_state
 from quad_offboard.sim.rate_loop import RateLoop, RateLoopGains
 from quad_offboard.trajectories import Trajectory
 from quad_offboard.vehicle.dynamics import (
@@ -48,7 +57,7 @@ from quad_offboard.vehicle.dynamics import (
     net_rotor_speed,
 )
 from quad_offboard.vehicle.params import VehicleParams, load_vehicle
-from quad_offboard.vehicle.truth import N_WIND, DisturbanceSchedule, TruthStepper, truth_substeps
+from quad_offboard.vehicle.truth import DisturbanceSchedule, TruthStepper, truth_substeps
 
 PlantKind = Literal["thrust-torque", "rates"]
 
@@ -146,28 +155,43 @@ def simulate(scenario: Scenario, controller: Controller, *, estimated: VehiclePa
     n_ticks = int(math.floor(duration / controller.period_s + 1e-9)) + 1
     rate_loop = RateLoop(estimated, cfg.rate_loop) if plant_kind == "rates" else None
 
-    x = scenario.initial_state.as_state()
-    controller.reset(0.0, controller_state(x, plant_kind))
+    # the scenario's truth options (issue 8): motor lag, drag, wind, noise, delay; the random streams
+    # drawn once here, as the compiled loop draws them (quad_offboard.sim.environment)
+    opts = TruthOptions.of(scenario.truth)
+    wind = opts.wind_rows(cfg.physics_hz, (n_ticks - 1) * n_sub)
+    noise = opts.noise_rows(n_ticks)
+    mode = opts.measure_mode()
+    n_delay = opts.delay_steps(cfg.physics_hz)
+    x = np.ascontiguousarray(scenario.initial_state.as_state(), dtype=float)
+    # the truth of the last n_delay + 1 physics steps (ring, step s at s % (n_delay + 1)); before t = 0
+    # the vehicle was held at its initial state
+    hist = np.tile(x, (n_delay + 1, 1))
+    xm = np.zeros(12)
+    measure_state(x, noise[0], mode, xm)
+    controller.reset(0.0, controller_state(xm, plant_kind))
     if rate_loop is not None:
         rate_loop.reset()
 
     rec_t, rec_x, rec_yd, outs, timing = [], [], [], [], []
     reason = divergence(x)
     diverged_at = 0.0 if reason is not None else None
-    # the shared truth (quad_offboard.vehicle.truth): ideal motors, no drag, no wind, no ground guard
-    stepper = TruthStepper(truth0)
-    tc, work, rotor_speeds = stepper.tc, stepper.out, np.zeros(4)
+    # the shared truth (quad_offboard.vehicle.truth) with the scenario's motor lag and drag, no ground
+    stepper = TruthStepper(truth0, opts.motor_tau_s, opts.drag)
+    tc, work = stepper.tc, stepper.out
+    rotor_speeds = initial_rotor_speeds(tc)
     schedule = DisturbanceSchedule(scenario.events)
     no_dist = schedule.rows(np.zeros(1)) if not scenario.events else None
-    no_wind = np.zeros((1, N_WIND))
     sub_mid = np.arange(n_sub) + 0.5
-    x = np.ascontiguousarray(x, dtype=float)
+    nw, nn, ring = wind.shape[0], noise.shape[0], n_delay + 1
     for k in range(0 if reason is not None and (cfg.stop_on_divergence or not np.all(np.isfinite(x)))
                    else n_ticks):
         t = k * n_sub / cfg.physics_hz
         ref = traj.sample(t)
+        # what the controller reads: the truth of n_delay steps ago, with sensor noise
+        measure_state(x if n_delay == 0 else hist[(k * n_sub - n_delay) % ring], noise[k if nn > 1 else 0],
+                      mode, xm)
         c0 = time.perf_counter()
-        out: ControlOutput = controller.step(t, controller_state(x, plant_kind), ref)
+        out: ControlOutput = controller.step(t, controller_state(xm, plant_kind), ref)
         compute_ms = (time.perf_counter() - c0) * 1e3
         rec_t.append(t)
         rec_x.append(x.copy())
@@ -183,15 +207,21 @@ def simulate(scenario: Scenario, controller: Controller, *, estimated: VehiclePa
         u_cmd = np.ascontiguousarray(out.u, dtype=float)
         # the events of this tick's sub-steps (one cached row when nothing changes within the tick)
         rows = schedule.rows((k * n_sub + sub_mid) / cfg.physics_hz) if scenario.events else no_dist
-        if rate_loop is None:
+        winds = wind[k * n_sub:(k + 1) * n_sub] if nw > 1 else wind
+        if rate_loop is None and n_delay == 0:
             # one compiled call for the whole controller period (u held: zero-order hold)
-            truth_substeps(tc, x, rotor_speeds, u_cmd, rows, no_wind, dt, n_sub, work)
+            truth_substeps(tc, x, rotor_speeds, u_cmd, rows, winds, dt, n_sub, work)
         else:
+            # sub-step by sub-step (the same kernels in the same order: bit-equal to one call of n_sub)
+            u_tt = u_cmd
             for j in range(n_sub):
-                # the rate loop (its own rate, torques held in between) is called every sub-step
-                u_tt = np.concatenate([u_cmd[:1], rate_loop.torques(x, u_cmd[1:4], dt, u_cmd[0])])
+                if rate_loop is not None:
+                    # the rate loop (its own rate, torques held in between) is called every sub-step
+                    u_tt = np.concatenate([u_cmd[:1], rate_loop.torques(x, u_cmd[1:4], dt, u_cmd[0])])
                 truth_substeps(tc, x, rotor_speeds, u_tt, rows if rows.shape[0] == 1 else rows[j:j + 1],
-                               no_wind, dt, 1, work)
+                               winds if nw == 1 else winds[j:j + 1], dt, 1, work)
+                if n_delay:
+                    hist[(k * n_sub + j + 1) % ring] = x
         now = divergence(x)  # once per tick: a non-finite state stays non-finite
         if now is not None and reason is None:
             reason, diverged_at = now, (k + 1) * n_sub / cfg.physics_hz
