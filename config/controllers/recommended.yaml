@@ -2,10 +2,12 @@
 type: mrac
 description: "LDS-MRAC with equalised adaptation rates, thrust bias, channel mask and projection"
 adapt: true
-# Reference model xi_m: altitude (s+3)^2, x/y (s+2)^4, heading (s+2)^2. With (s+2)^2 the reference
+# Reference model xi_m: altitude (s+3)^2, x/y (s+2.5)^4, heading (s+2)^2. With (s+2)^2 the reference
 # model's own tail 4-5 s after a 1 m step is 0.85 mm on average, which leaves almost nothing of a
-# 1 mm steady-state budget for adaptation transients.
-poles: [-3.0, -2.0, -2.0, -2.0]
+# 1 mm steady-state budget for adaptation transients. x/y at -2.5 rather than -2: the disturbance
+# observer's compensation acts through the tilt, as fast as these poles; with -2 the figure8-gusts
+# scenario kept 35 mm RMS against the pid baseline's 33 mm (20 mm at -2.5; bench/scenarios_issue8.py).
+poles: [-3.0, -2.5, -2.5, -2.0]
 # F(s) = f(0)/(s+5)^4: one scalar filter of degree max l_i, unit DC gain.
 filter_pole: -5.0
 filter_unit_dc: true
@@ -14,7 +16,10 @@ filter_unit_dc: true
 gamma: inverse-hfg
 # Psi(0) = L_hat^-1 K_p_hat = D S_hat: with this D, S(0) = I would make Psi(0) = D, off by k_pi^2.
 psi_init: hfg
-theta_gain: 10.0
+# 3 rather than 10 since the disturbance observer holds the constant disturbances: the faster gain then
+# mostly learns the observer's transient after a step in the disturbance and unlearns it over ~10 s
+# (figure8-wind: 7.8 mm RMS over the last 4 s with 10, 1.3 mm with 3).
+theta_gain: 3.0
 psi_gain: 1.0
 lambda_gain: 1.0
 regressor_scaling: nominal
@@ -30,6 +35,11 @@ heading_frame: true
 # Cancel eq. 5's rotational drift (inertial, rotor-gyroscopic, frame rotation) on the estimated parameters;
 # thrust-torque plant only (behind a rate loop the autopilot does it).
 drift_compensation: true
+# Disturbance observer (quad_offboard/control/disturbance.py): external force and roll/pitch torque
+# estimated from the measured accelerations against the design model and cancelled (force through the
+# tilt and the thrust, torque through M_x, M_y). Bandwidths in rad/s; 0 switches a part off.
+dob_force_bandwidth: 15.0
+dob_torque_bandwidth: 20.0
 robust:
   sigma: 0.0
   dead_zone: 0.0

@@ -39,6 +39,17 @@ import math
 import numpy as np
 
 from quad_offboard.control.base import ControlOutput, ReferenceSample
+from quad_offboard.control.disturbance import (
+    DC_MASS,
+    DS_F,
+    DS_TAU,
+    N_DC,
+    N_DS,
+    observer_record,
+    observer_reset,
+    observer_update,
+    tilt_shift,
+)
 from quad_offboard.control.mrac import MRACController, heading_frame_state
 from quad_offboard.jit import JIT_AVAILABLE, njit
 from quad_offboard.vehicle.dynamics import motor_mixer_matrix
@@ -63,9 +74,11 @@ I_PSI_STATE, I_PSI_OUT = 13, 14
 I_HFRAME, I_HF_PHI, I_HF_THETA, I_HF_PHID, I_HF_THETAD, I_HF_PSI, I_HF_PSID, I_HF_UA, I_HF_UB = range(60, 69)
 # drift compensation (mrac.drift_torque): flag, offset of [M^-1 of eq. 4 (16), w_min^2, w_max^2, J_x, J_y, J_z, J_r]
 I_DRIFT, C_DRIFT = 69, 70
-I_DEG = 71  # m interactor degrees l_i
+# disturbance observer (control/disturbance.py): flag, offsets of its constants (cf) and state (st)
+I_DOB, C_DOB, S_DOB = 71, 72, 73
+I_DEG = 74  # m interactor degrees l_i
 # I_DEG + m: m column indices of the Psi entries that carry the sign of D (psi_min_rel)
-N_CI_FIXED = 71
+N_CI_FIXED = 74
 # scalars at cf[C_SCAL + k]
 K_H, K_GT, K_GP, K_GL, K_DEAD, K_DECAY, K_ALARM, K_BIASV, K_THETA0N, K_HFRATIO = range(10)
 N_SCALARS = 10
@@ -208,6 +221,8 @@ def pack_controller(spec: MRACController) -> tuple[np.ndarray, np.ndarray, int]:
         drift[:16] = np.linalg.inv(motor_mixer_matrix(v)).ravel()
         drift[16:] = (v.rotor_speed_min**2, v.rotor_speed_max**2, v.jx, v.jy, v.jz, v.jr)
     ci[C_DRIFT] = pk.add(drift)
+    ci[I_DOB] = int(spec.dob_dc is not None)
+    ci[C_DOB] = pk.add(spec.dob_dc if spec.dob_dc is not None else np.zeros(N_DC))
     ci[C_SCAL] = pk.add(scal)
     cf = pk.array()
 
@@ -215,9 +230,10 @@ def pack_controller(spec: MRACController) -> tuple[np.ndarray, np.ndarray, int]:
     sizes = [
         (S_THETA, nom * m), (S_PSI, m * m), (S_LAM, m * m), (S_WZ, nf * nom), (S_VZ, nom),
         (S_WP, nf * m), (S_WE, nf * m), (S_VE, m), (S_WR, m * nr), (S_VR, m), (S_UPREV, m), (S_FLAGS, 3),
+        (S_DOB, N_DS),
         # scratch of the step (x_dev, omega, y, r, one filter state) and of the adaptation (zeta, zg,
         # phi, rho, e_bar, eps, ...; K, its integral and the five m x m matrices of the integral of decay)
-        (S_WORK, 2 * n + 3 * nom + 10 * m + nr + nf + 7 * m * m + 8),
+        (S_WORK, 2 * n + 3 * nom + 10 * m + nr + nf + 7 * m * m + 16),
     ]
     off = 0
     for idx, size in sizes:
@@ -348,6 +364,18 @@ def mrac_step(cf: np.ndarray, ci: np.ndarray, st: np.ndarray, x: np.ndarray, der
             rr = x[ci[I_HF_PSID]] if ci[I_HF_PSID] >= 0 else 0.0
             xf[a_] = c * x[a_] - s * x[b_] - rr * xf[j_]
             xf[b_] = s * x[a_] + c * x[b_] + rr * xf[i_]
+    dob = ci[I_DOB] != 0
+    tilt_phi = tilt_theta = 0.0
+    if dob:
+        # the disturbance observer (control/disturbance.py), as MRACController.step calls it
+        dc = cf[ci[C_DOB] : ci[C_DOB] + N_DC]
+        ds = st[ci[S_DOB] : ci[S_DOB] + N_DS]
+        i_, j_ = ci[I_HF_PHI], ci[I_HF_THETA]
+        tilt_phi, tilt_theta = xf[i_], xf[j_]
+        observer_update(dc, ds, x_in, tilt_phi, tilt_theta)
+        dphi, dtheta = tilt_shift(dc, ds)
+        xf[i_] += dphi
+        xf[j_] += dtheta
     x = xf
 
     # deviation coordinates; the heading relative to the desired one (so a turn never wraps the error)
@@ -438,8 +466,28 @@ def mrac_step(cf: np.ndarray, ci: np.ndarray, st: np.ndarray, x: np.ndarray, der
         ratio = sc[K_HFRATIO]
         u[ia] = c * ua + s * ratio * ub
         u[ib] = -s / ratio * ua + c * ub
+    m_drift = wk[p : p + 3]
+    p += 3
+    m_all = wk[p : p + 3]
+    p += 3
+    for j in range(3):
+        m_drift[j] = 0.0
+        m_all[j] = 0.0
     if ci[I_DRIFT] != 0:
-        _add_drift_torque(cf[ci[C_DRIFT] : ci[C_DRIFT] + 22], x_in, u, hframe)
+        # the physical drift (what the observer must not take for a disturbance), then with the frame terms
+        dcf = cf[ci[C_DRIFT] : ci[C_DRIFT] + 22]
+        _drift_torque(dcf, x_in, u, False, m_drift)
+        _drift_torque(dcf, x_in, u, hframe, m_all)
+        for j in range(3):
+            u[1 + j] += m_all[j]
+    if dob:
+        dc = cf[ci[C_DOB] : ci[C_DOB] + N_DC]
+        ds = st[ci[S_DOB] : ci[S_DOB] + N_DS]
+        if n >= 12:
+            for j in range(3):
+                u[1 + j] -= ds[DS_TAU + j]
+        u[0] -= dc[DC_MASS] * ds[DS_F + 2]
+        observer_record(ds, x_in, tilt_phi, tilt_theta, u, m_drift)
     dev = 0.0
     for k in range(nom):
         for j in range(m):
@@ -463,8 +511,8 @@ def mrac_step(cf: np.ndarray, ci: np.ndarray, st: np.ndarray, x: np.ndarray, der
 
 
 @njit(cache=True)
-def _add_drift_torque(dc: np.ndarray, x: np.ndarray, u: np.ndarray, frame: bool) -> None:
-    """u[1:4] += :func:`quad_offboard.control.mrac.drift_torque` (12-state plant), in place."""
+def _drift_torque(dc: np.ndarray, x: np.ndarray, u: np.ndarray, frame: bool, out: np.ndarray) -> None:
+    """out = :func:`quad_offboard.control.mrac.drift_torque` (12-state plant)."""
     w2lo, w2hi, jx, jy, jz, jr = dc[16], dc[17], dc[18], dc[19], dc[20], dc[21]
     omega_r = 0.0
     for r in range(4):
@@ -488,9 +536,9 @@ def _add_drift_torque(dc: np.ndarray, x: np.ndarray, u: np.ndarray, frame: bool)
         dmy = -jy * (2.0 * psid * (c * phid - s * thetad) + psidd * php - psid * psid * thp)
         m0 += c * dmx + s * (jx / jy) * dmy
         m1 += -s * (jy / jx) * dmx + c * dmy
-    u[1] += m0
-    u[2] += m1
-    u[3] += m2
+    out[0] = m0
+    out[1] = m1
+    out[2] = m2
 
 
 @njit(cache=True)
@@ -753,6 +801,7 @@ def reset_state(spec: MRACController, cf: np.ndarray, ci: np.ndarray, st: np.nda
     filters at rest, the reference models at rest or at the plant's output derivatives."""
     m, nom, nr = int(ci[I_M]), int(ci[I_NOM]), int(ci[I_NR])
     st[:] = 0.0
+    observer_reset(st[ci[S_DOB] : ci[S_DOB] + N_DS])
     st[ci[S_THETA] : ci[S_THETA] + nom * m] = spec.theta0.ravel()
     st[ci[S_PSI] : ci[S_PSI] + m * m] = spec.psi0.ravel()
     lam = np.zeros((m, m))

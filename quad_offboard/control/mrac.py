@@ -43,6 +43,7 @@ import numpy as np
 from quad_offboard.config import ConfigError
 from quad_offboard.control.base import ControlOutput, ReferenceSample
 from quad_offboard.control.disturbance import (
+    DS_F,
     DS_TAU,
     N_DS,
     observer_constants,
@@ -123,9 +124,9 @@ class MRACConfig:
     rotor-gyroscopic terms, and in the heading frame the terms of its rotation), on the estimated
     parameters; the adaptive law then sees the linear plant it was designed for.
     ``dob_force_bandwidth`` / ``dob_torque_bandwidth`` (rad/s, 0 = off): the disturbance observer of
-    :mod:`quad_offboard.control.disturbance` (external force moved into the tilt the controller sees,
-    external torque subtracted from the command; needs ``heading_frame``; the torque part only on the
-    thrust-torque plant).
+    :mod:`quad_offboard.control.disturbance` (horizontal force moved into the tilt the controller sees,
+    vertical force taken off the thrust, roll/pitch torque subtracted from the command; needs
+    ``heading_frame``; the torque part only on the thrust-torque plant).
     """
 
     type: Literal["mrac"] = "mrac"
@@ -544,11 +545,11 @@ class MRACController:
         x = x_in = np.asarray(x, dtype=float)
         psi_meas = float(x[self.psi_index]) if self.psi_index is not None else 0.0
         dob = self.dob_dc
-        if dob is not None:
-            observer_update(dob, self.dob_ds, np.ascontiguousarray(x_in))
         if self.frame is not None:
             x = heading_frame_state(x, self.frame)
         if dob is not None:
+            tilt = (float(x[self.frame.att[0]]), float(x[self.frame.att[1]]))
+            observer_update(dob, self.dob_ds, np.ascontiguousarray(x_in), tilt[0], tilt[1])
             # the estimated horizontal force out of the plant the controller sees (disturbance.py)
             dphi, dtheta = tilt_shift(dob, self.dob_ds)
             x[self.frame.att[0]] += dphi
@@ -577,12 +578,18 @@ class MRACController:
             u = heading_frame_input(u, psi_meas, self.frame)
         m_drift = np.zeros(3)
         if self.drift:
-            m_drift = drift_torque(x_in, u, self.vehicle, self.frame is not None)
-            u = u + np.concatenate([[0.0], m_drift])
+            # the physical drift of eq. 5 (what the observer must not take for a disturbance), then the
+            # terms of the heading frame's rotation (part of the command the controller means)
+            m_drift = drift_torque(x_in, u, self.vehicle, False)
+            m_all = drift_torque(x_in, u, self.vehicle, self.frame is not None)
+            u = u + np.concatenate([[0.0], m_all])
         if dob is not None:
             if self.plant.kind == "thrust-torque":
                 u[1:4] -= self.dob_ds[DS_TAU : DS_TAU + 3]
-            observer_record(self.dob_ds, np.ascontiguousarray(x_in), u, m_drift)
+            # the vertical part through the thrust (matched): what the thrust bias of eq. 28 would take
+            # the adaptation's time to learn (coupling of a steady bank with the thrust, a vertical gust)
+            u[0] -= self.vehicle.mass_kg * self.dob_ds[DS_F + 2]
+            observer_record(self.dob_ds, np.ascontiguousarray(x_in), tilt[0], tilt[1], u, m_drift)
         return ControlOutput(u=u, y=y_dev + self.y_hat, y_m=y_m + self.y_hat, e=e, r=r,
                              diagnostics=diag)
 
