@@ -235,13 +235,17 @@ def _variant(tmp_path, name: str, **overrides) -> object:
 
 
 def test_bias_entry_removes_the_trim_residual_at_zero_reference(tmp_path):
-    """The trim -m_hat g leaves 0.59 N at 110 % mass; at zero reference only the bias entry can absorb it."""
+    """The trim -m_hat g leaves 0.59 N at 110 % mass; at zero reference only the bias entry (or the
+    disturbance observer, which sees it as a vertical force) can absorb it."""
     truth = design_plant(TRUE)
     hover = build_trajectory({"type": "hover", "position_m": [0.0, 0.0, 0.0]})
-    _, E_bias, _ = fly_linear(_variant(tmp_path, "bias"), truth, hover, 8.0, with_trim_error=True)
-    no_bias = _variant(tmp_path, "nobias", bias=False)
+    no_dob = {"dob_force_bandwidth": 0.0, "dob_torque_bandwidth": 0.0}
+    _, E_bias, _ = fly_linear(_variant(tmp_path, "bias", **no_dob), truth, hover, 8.0, with_trim_error=True)
+    no_bias = _variant(tmp_path, "nobias", bias=False, **no_dob)
     _, E_none, _ = fly_linear(no_bias, truth, hover, 8.0, with_trim_error=True)
+    _, E_dob, _ = fly_linear(_variant(tmp_path, "dob", bias=False), truth, hover, 8.0, with_trim_error=True)
     assert np.max(np.abs(E_bias[-250:, 0])) < 1e-3
+    assert np.max(np.abs(E_dob[-250:, 0])) < 1e-3
     assert np.min(np.abs(E_none[-250:, 0])) > 1e-2
 
 

@@ -147,7 +147,9 @@ def test_streams_are_the_sitls():
 def test_motor_lag_starts_at_hover():
     """The controller takes over a flying vehicle: with motor lag the rotors are already at hover speed."""
     rec = fly(with_truth("hover", motor_tau_s=0.05), duration=0.2)
-    assert abs(rec.x[-1, 2] - rec.x[0, 2]) < 0.02
+    # rotors starting at rest would drop the vehicle ~0.2 m in 0.2 s; at hover it sinks only while the
+    # controller learns the 10 % mass error (the trim is the estimated vehicle's)
+    assert abs(rec.x[-1, 2] - rec.x[0, 2]) < 0.05
 
 
 @needs_jit
