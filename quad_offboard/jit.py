@@ -6,6 +6,10 @@ where numba cannot be installed or when it is disabled:
 * ``QUAD_OFFBOARD_NO_JIT=1`` in the environment (read once, at first import) disables compilation;
 * if numba is not importable, the same.
 
+Compiled kernels are cached on disk (``cache=True``) under ``~/.cache/quad-offboard/numba/<digest>``
+(or ``$NUMBA_CACHE_DIR``), the digest being that of all kernel sources (see
+:func:`_kernel_sources_digest`): the first run on a machine compiles (tens of seconds), later runs load.
+
 Then ``njit`` is an identity decorator (usable as ``@njit`` and as ``@njit(cache=True, ...)``) and
 ``prange`` is ``range``: the kernels run as ordinary Python on the same arrays. ``JIT_AVAILABLE`` says
 which path is active and :func:`jit_disabled_reason` why the compiled one is not (None when it is).
@@ -13,11 +17,44 @@ which path is active and :func:`jit_disabled_reason` why the compiled one is not
 
 from __future__ import annotations
 
+import hashlib
 import os
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 ENV_DISABLE = "QUAD_OFFBOARD_NO_JIT"
+
+
+def _kernel_sources_digest() -> str:
+    """A digest of every module that holds compiled kernels.
+
+    numba's on-disk cache of a function is invalidated only when *its own* file changes, not when a
+    kernel it calls (and inlines) from another module does: the batch loop would keep running an old
+    controller step after an edit of control/fast.py. So the cache lives in a directory named by the
+    digest of all kernel sources; any change to any of them starts a fresh cache.
+    """
+    root = Path(__file__).resolve().parent
+    h = hashlib.sha1()
+    for path in sorted(root.rglob("*.py")):
+        try:
+            text = path.read_bytes()
+        except OSError:
+            continue
+        if b"njit" in text:
+            h.update(str(path.relative_to(root)).encode())
+            h.update(text)
+    return h.hexdigest()[:16]
+
+
+def _default_cache_dir() -> str:
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return os.path.join(base, "quad-offboard", "numba", _kernel_sources_digest())
+
+
+if "NUMBA_CACHE_DIR" not in os.environ:
+    # before numba is imported: numba reads it once (a user's own NUMBA_CACHE_DIR is respected)
+    os.environ["NUMBA_CACHE_DIR"] = _default_cache_dir()
 
 _reason: str | None = None
 if os.environ.get(ENV_DISABLE, "").strip().lower() not in ("", "0", "false", "no"):

@@ -73,8 +73,21 @@ def build_controller(preset: str | Path, estimated: VehicleParams, *, plant_kind
         except ConfigError as exc:
             raise ConfigError(f"{where}: {exc}") from exc
     cfg = mrac_config(data, where)
-    # in the heading-aligned frame every heading is the design at heading 0
-    plant = design_plant(estimated, plant_kind, 0.0 if cfg.heading_frame else heading_rad)
+    if cfg.heading_frame:
+        # in the heading-aligned frame every heading is the design at heading 0 (A_t of eq. 11 seen in
+        # that frame); the operating point keeps the scenario's heading as the origin of psi, so that a
+        # vehicle flying at 45 deg does not carry a constant 0.79 rad in omega (it would enlarge m^2 of
+        # eq. 41 and slow every channel's adaptation)
+        import dataclasses
+
+        import numpy as np
+
+        plant = design_plant(estimated, plant_kind, 0.0)
+        x_hat = np.array(plant.x_hat, dtype=float)
+        x_hat[plant.state_names.index("psi")] = heading_rad
+        plant = dataclasses.replace(plant, x_hat=x_hat)
+    else:
+        plant = design_plant(estimated, plant_kind, heading_rad)
     spec = MRACController(name, cfg, plant, rate_hz=rate_hz,
                           vehicle=estimated)
     from quad_offboard.jit import JIT_AVAILABLE, jit_disabled_reason

@@ -50,7 +50,7 @@ from quad_offboard.control.disturbance import (
     observer_update,
     tilt_shift,
 )
-from quad_offboard.control.mrac import MRACController, heading_frame_state
+from quad_offboard.control.mrac import MRACController, heading_frame_state, heading_frame_tilt
 from quad_offboard.jit import JIT_AVAILABLE, njit
 from quad_offboard.vehicle.dynamics import motor_mixer_matrix
 
@@ -355,15 +355,13 @@ def mrac_step(cf: np.ndarray, ci: np.ndarray, st: np.ndarray, x: np.ndarray, der
     if hframe:
         # the heading-aligned frame (mrac.heading_frame_state): tilt about north and east
         psi_meas = x[ci[I_HF_PSI]]
-        c, s = math.cos(psi_meas), math.sin(psi_meas)
         i_, j_ = ci[I_HF_PHI], ci[I_HF_THETA]
-        xf[i_] = c * x[i_] - s * x[j_]
-        xf[j_] = s * x[i_] + c * x[j_]
         a_, b_ = ci[I_HF_PHID], ci[I_HF_THETAD]
         if a_ >= 0:
             rr = x[ci[I_HF_PSID]] if ci[I_HF_PSID] >= 0 else 0.0
-            xf[a_] = c * x[a_] - s * x[b_] - rr * xf[j_]
-            xf[b_] = s * x[a_] + c * x[b_] + rr * xf[i_]
+            xf[i_], xf[j_], xf[a_], xf[b_] = heading_frame_tilt(x[i_], x[j_], psi_meas, x[a_], x[b_], rr)
+        else:
+            xf[i_], xf[j_], _, _ = heading_frame_tilt(x[i_], x[j_], psi_meas, 0.0, 0.0, 0.0)
     dob = ci[I_DOB] != 0
     tilt_phi = tilt_theta = 0.0
     if dob:

@@ -35,6 +35,7 @@ step (epsilon held over the period), kept for the ablation that shows it diverge
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -57,6 +58,7 @@ from quad_offboard.design import NominalDesign, nominal_design
 from quad_offboard.design.lds import lds_decomposition, ldu_decomposition
 from quad_offboard.design.nominal import DesignError
 from quad_offboard.design.plant import LinearPlant
+from quad_offboard.jit import njit
 from quad_offboard.trajectories import reference_input
 from quad_offboard.vehicle.dynamics import inverse_motor_map, net_rotor_speed
 from quad_offboard.vehicle.params import VehicleParams
@@ -331,25 +333,59 @@ def heading_frame_of(plant: LinearPlant) -> HeadingFrame:
                         ratio=ratio)
 
 
+@njit(cache=True)
+def heading_frame_tilt(phi: float, theta: float, psi: float, phid: float, thetad: float,
+                       psid: float) -> tuple[float, float, float, float]:
+    """(phi', theta', dphi'/dt, dtheta'/dt): the tilt of the heading-aligned frame, exactly.
+
+    The thrust acts along the body z axis b = R(phi, theta, psi) e_3 (eq. 1), NED. At heading 0 the
+    plant sees b = [c phi' s theta', -s phi', c phi' c theta']; so phi' = asin(-b_y) and
+    theta' = atan2(b_x, b_z) are the roll and pitch a vehicle at heading 0 would need for the same
+    thrust direction: every heading's translational dynamics (eq. 5) are then the heading-0 ones, not
+    only to first order (to first order phi' = c phi - s theta, theta' = s phi + c theta, psi the
+    heading). The rates are the exact time derivatives, from db/dt = R (omega x e_3) = R [q, -p, 0].
+    """
+    cf, sf = math.cos(phi), math.sin(phi)
+    ct, st = math.cos(theta), math.sin(theta)
+    cp, sp = math.cos(psi), math.sin(psi)
+    bx = cf * st * cp + sf * sp
+    by = cf * st * sp - sf * cp
+    bz = cf * ct
+    php = math.asin(max(-1.0, min(1.0, -by)))
+    thp = math.atan2(bx, bz)
+    # body rates p, q of the Euler-angle rates (ZYX)
+    p = phid - psid * st
+    q = thetad * cf + psid * sf * ct
+    # db/dt = R [q, -p, 0]: columns 1 and 2 of R of eq. 1
+    r11, r21, r31 = ct * cp, ct * sp, -st
+    r12, r22, r32 = -cf * sp + sf * st * cp, cf * cp + sf * st * sp, sf * ct
+    dbx = r11 * q - r12 * p
+    dby = r21 * q - r22 * p
+    dbz = r31 * q - r32 * p
+    cphp = math.cos(php)
+    dphp = -dby / cphp if cphp > 1e-9 else 0.0
+    den = bx * bx + bz * bz
+    dthp = (dbx * bz - bx * dbz) / den if den > 1e-18 else 0.0
+    return php, thp, dphp, dthp
+
+
 def heading_frame_state(x: np.ndarray, hf: HeadingFrame) -> np.ndarray:
-    """The state in the heading-aligned frame: (phi, theta) rotated by the measured heading psi.
+    """The state in the heading-aligned frame: (phi, theta) replaced by the tilt of
+    :func:`heading_frame_tilt` (the heading-0 roll and pitch of the same thrust direction).
 
     Linearised at hover (eq. 11) the horizontal accelerations are -g R(psi) [theta, -phi]: the plant at
-    heading psi is the plant at heading 0 with the tilt angles phi' = c phi - s theta,
-    theta' = s phi + c theta (the tilt about the north and east axes). Positions and velocities stay in
-    NED, so nothing depends on how far from the origin the vehicle is; the rates are the exact time
-    derivatives of phi', theta' (the psi_rate term), so the frame may turn at any yaw rate.
+    heading psi is the plant at heading 0 seen through these tilts. Positions and velocities stay in NED,
+    so nothing depends on how far from the origin the vehicle is; the rates are the exact time
+    derivatives of phi', theta', so the frame may turn at any yaw rate.
     """
     out = np.array(x, dtype=float)
-    c, s = np.cos(x[hf.psi]), np.sin(x[hf.psi])
     i, j = hf.att
-    phi, theta = x[i], x[j]
-    out[i], out[j] = c * phi - s * theta, s * phi + c * theta
     if hf.att_rate is not None:
         a, b = hf.att_rate
         r = x[hf.psi_rate] if hf.psi_rate is not None else 0.0
-        out[a] = c * x[a] - s * x[b] - r * out[j]
-        out[b] = s * x[a] + c * x[b] + r * out[i]
+        out[i], out[j], out[a], out[b] = heading_frame_tilt(x[i], x[j], x[hf.psi], x[a], x[b], r)
+    else:
+        out[i], out[j], _, _ = heading_frame_tilt(x[i], x[j], x[hf.psi], 0.0, 0.0, 0.0)
     return out
 
 
