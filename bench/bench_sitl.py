@@ -10,9 +10,17 @@
    tick burst with a setpoint at once (disarmed on the ground, then armed and hovering in OFFBOARD):
    ticks per wall second and simulated seconds per wall second.
 
+4. **idle CPU**: ``quad-sitl`` disarmed with no client (both default links streaming to nobody), its
+   CPU time (``/proc/PID/stat`` utime + stime) over ``--idle-seconds`` of wall time, as % of one core;
+5. lockstep again with the client reading the state from ODOMETRY alone (ATTITUDE,
+   ATTITUDE_QUATERNION and LOCAL_POSITION_NED switched off: a one-message tick burst, as ``fly`` does).
+
+Each figure is repeated ``--repeat`` times (min / median / max): the machine is shared. The load average
+is recorded with every run.
+
 Writes ``bench/results/bench_sitl.json``.
 
-    .venv/bin/python bench/bench_sitl.py [--seconds 8] [--ticks 3000]
+    .venv/bin/python bench/bench_sitl.py [--seconds 8] [--ticks 3000] [--idle-seconds 10] [--repeat 3]
 """
 
 from __future__ import annotations
@@ -104,18 +112,40 @@ def pacing(speed: float, seconds: float) -> dict:
     return out
 
 
-def lockstep(ticks: int, fly: bool) -> dict:
+def idle_cpu(seconds: float) -> dict:
+    """CPU of a disarmed ``quad-sitl`` that nobody talks to, % of one core."""
+    with SitlProcess() as sitl:
+        time.sleep(2.0)  # start-up (imports, first compiled call) is not idling
+        tick = os.sysconf("SC_CLK_TCK")
+
+        def cpu() -> float:
+            fields = Path(f"/proc/{sitl.proc.pid}/stat").read_text().rsplit(")", 1)[1].split()
+            return (int(fields[11]) + int(fields[12])) / tick
+        c0, w0 = cpu(), time.monotonic()
+        time.sleep(seconds)
+        c1, w1 = cpu(), time.monotonic()
+    return {"seconds": w1 - w0, "cpu_percent_of_one_core": 100.0 * (c1 - c0) / (w1 - w0),
+            "load_1min": os.getloadavg()[0]}
+
+
+def lockstep(ticks: int, fly: bool, odometry_only: bool = False) -> dict:
     with SitlProcess("--lockstep", gcs=False) as sitl:
         c = Client(sitl.offboard_remote)
         thrust = HOVER if fly else 0.0
+        last = "ODOMETRY" if odometry_only else "LOCAL_POSITION_NED"
+        if odometry_only:
+            for mid in (M.MAVLINK_MSG_ID_ATTITUDE, M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION,
+                        M.MAVLINK_MSG_ID_LOCAL_POSITION_NED):
+                c.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, mid, -1)
 
         def burst(after: int | None) -> int:
             while True:
-                m = c.conn.recv_match(type="LOCAL_POSITION_NED", blocking=True, timeout=5.0)
+                m = c.conn.recv_match(type=last, blocking=True, timeout=5.0)
                 if m is None:
                     raise RuntimeError("no tick burst")
-                if after is None or m.time_boot_ms > after:
-                    return m.time_boot_ms
+                stamp = m.time_usec // 1000 if odometry_only else m.time_boot_ms
+                if after is None or stamp > after:
+                    return stamp
 
         t = burst(None)
         if fly:
@@ -131,37 +161,51 @@ def lockstep(ticks: int, fly: bool) -> dict:
         dt = time.perf_counter() - t0
         c.close()
     sim_s = (t - t_first) / 1000.0
-    return {"ticks": ticks, "flying": fly, "wall_s": dt, "ticks_per_s": ticks / dt, "sim_s": sim_s,
-            "sim_s_per_wall_s": sim_s / dt}
+    return {"ticks": ticks, "flying": fly, "odometry_only": odometry_only, "wall_s": dt, "ticks_per_s": ticks / dt,
+            "sim_s": sim_s, "sim_s_per_wall_s": sim_s / dt, "load_1min": os.getloadavg()[0]}
+
+
+def _range(vals: list[float]) -> dict:
+    return {"min": min(vals), "median": float(np.median(vals)), "max": max(vals)}
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=8.0, help="wall seconds per pacing run")
     ap.add_argument("--ticks", type=int, default=3000, help="lockstep ticks per run")
+    ap.add_argument("--idle-seconds", type=float, default=10.0, help="wall seconds of the idle-CPU run")
+    ap.add_argument("--repeat", type=int, default=1, help="runs of each figure")
     args = ap.parse_args(argv)
     res = {"benchmark": "bench_sitl", "python": platform.python_version(), "machine": platform.machine(),
-           "cpus": os.cpu_count(), "load_avg_1min_at_start": os.getloadavg()[0]}
+           "cpus": os.cpu_count(), "load_avg_1min_at_start": os.getloadavg()[0], "repeat": args.repeat}
     res["tick_cost"] = tick_cost(2000)
     print(f"tick cost (hovering, both links' streams): {res['tick_cost']['us_per_tick']:.0f} us/tick "
           f"-> at most {res['tick_cost']['max_realtime_factor']:.1f}x real time", flush=True)
+    res["idle"] = [idle_cpu(args.idle_seconds) for _ in range(args.repeat)]
+    res["idle_cpu_percent"] = _range([r["cpu_percent_of_one_core"] for r in res["idle"]])
+    print("idle quad-sitl (disarmed, no client): " + ", ".join(
+        f"{r['cpu_percent_of_one_core']:.1f} % (load {r['load_1min']:.1f})" for r in res["idle"]) + " of a core",
+        flush=True)
     res["pacing"] = []
     for speed in (1.0, 4.0):
-        p = pacing(speed, args.seconds)
-        res["pacing"].append(p)
-        print(f"real time --speed {speed:g}: achieved {p['achieved_speed']:.4f}x, drift "
-              f"{p['drift_ms_over_run']:+.2f} ms over {args.seconds:g} s; tick start late mean "
-              f"{p.get('tick_late_ms_mean', math.nan):.3f} ms "
-              f"p99 {p.get('tick_late_ms_p99', math.nan):.3f} ms "
-              f"max {p.get('tick_late_ms_max', math.nan):.2f} ms; client-side jitter p99 "
-              f"{p['client_jitter_ms_p99']:.2f} ms", flush=True)
+        for _ in range(args.repeat):
+            p = pacing(speed, args.seconds)
+            p["load_1min"] = os.getloadavg()[0]
+            res["pacing"].append(p)
+            print(f"real time --speed {speed:g}: achieved {p['achieved_speed']:.4f}x, drift "
+                  f"{p['drift_ms_over_run']:+.2f} ms over {args.seconds:g} s; tick start late mean "
+                  f"{p.get('tick_late_ms_mean', math.nan):.3f} ms "
+                  f"p99 {p.get('tick_late_ms_p99', math.nan):.3f} ms "
+                  f"max {p.get('tick_late_ms_max', math.nan):.2f} ms; client-side jitter p99 "
+                  f"{p['client_jitter_ms_p99']:.2f} ms (load {p['load_1min']:.1f})", flush=True)
     res["lockstep"] = []
-    for fly in (False, True):
-        r = lockstep(args.ticks, fly)
-        res["lockstep"].append(r)
-        print(f"lockstep ({'hovering in OFFBOARD' if fly else 'disarmed on the ground'}): "
-              f"{r['ticks_per_s']:.0f} ticks/s = {r['sim_s_per_wall_s']:.2f} simulated s per wall s",
-              flush=True)
+    for fly, odo in ((False, False), (True, False), (True, True)):
+        for _ in range(args.repeat):
+            r = lockstep(args.ticks, fly, odo)
+            res["lockstep"].append(r)
+            print(f"lockstep ({'hovering in OFFBOARD' if fly else 'disarmed on the ground'}"
+                  f"{', ODOMETRY-only burst' if odo else ''}): {r['ticks_per_s']:.0f} ticks/s = "
+                  f"{r['sim_s_per_wall_s']:.2f} simulated s per wall s (load {r['load_1min']:.1f})", flush=True)
     out = ROOT / "bench" / "results" / "bench_sitl.json"
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(res, indent=2) + "\n")

@@ -38,6 +38,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--lockstep-period", type=float, metavar="S", help="lockstep control period T in s "
                                                                       "(default 0.004)")
     p.add_argument("--speed", type=float, metavar="X", help="free-run X times faster than real time")
+    p.add_argument("--rt-priority", type=int, metavar="N", help="run the simulation loop SCHED_FIFO at "
+                   "priority N once started (1-99; needs root or CAP_SYS_NICE; default 0: ordinary)")
     p.add_argument("--sysid", type=int, help="MAVLink system id (default 1)")
     p.add_argument("--offboard-port", type=int, metavar="PORT",
                    help="bind port of the offboard API link (14580; 0 = any free port)")
@@ -87,6 +89,8 @@ def resolve_config(args: argparse.Namespace) -> SitlConfig:
         changes["flavour"] = args.flavour
     if args.sysid is not None:
         changes["system_id"] = args.sysid
+    if args.rt_priority is not None:
+        changes["rt_priority"] = args.rt_priority
     if args.speed is not None:
         if args.lockstep:
             raise ConfigError("--speed and --lockstep exclude each other: "

@@ -77,6 +77,9 @@ class SitlConfig:
     speed: float = 1.0
     allow_non_loopback: bool = False
     peer_timeout_s: float = 10.0
+    #: SCHED_FIFO priority of the simulation loop once started (1-99; 0 = ordinary scheduling): on a loaded
+    #: machine an ordinary process loses whole time slices (about 3 ms), i.e. late ticks; needs root
+    rt_priority: int = 0
     links: dict[str, LinkConfig] = field(default_factory=lambda: {
         "offboard": LinkConfig("127.0.0.1:14580", "127.0.0.1:14540", dict(DEFAULT_OFFBOARD_STREAMS)),
         "gcs": LinkConfig("127.0.0.1:18570", "127.0.0.1:14550", dict(DEFAULT_GCS_STREAMS)),
@@ -94,6 +97,8 @@ class SitlConfig:
             raise ConfigError(f"component_id: the autopilot must be component 1 (MAVSDK and MAVProxy look "
                               f"for it there), got {self.component_id}")
         check_period(self.control_period_s, "control_period_s")
+        if not 0 <= self.rt_priority <= 99:
+            raise ConfigError(f"rt_priority: must be in 0..99 (0 = ordinary scheduling), got {self.rt_priority}")
         if not 0.01 <= self.speed <= 1000:
             raise ConfigError(f"speed: must be in [0.01, 1000], got {self.speed}")
         if not self.links:

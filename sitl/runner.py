@@ -17,8 +17,10 @@ sent. All MAVLink encoding and decoding is pymavlink's.
 
 from __future__ import annotations
 
+import gc
 import logging
 import math
+import os
 import select
 import struct
 import time
@@ -46,6 +48,8 @@ SETPOINT_TYPES = ("SET_ATTITUDE_TARGET", "SET_POSITION_TARGET_LOCAL_NED", "SET_A
 MAX_LAG_S = 0.5
 #: At most one STATUSTEXT about rejected setpoints per this many wall seconds.
 REJECT_TEXT_INTERVAL_S = 1.0
+#: Lockstep: a stale setpoint of the controlling client repeats the tick burst at most this often (wall s).
+REPEAT_BURST_MIN_S = 0.01
 #: Ticks kept for the pacing percentile.
 PACING_WINDOW = 100_000
 #: COMMAND_INT frames whose x, y are latitude / longitude in degE7, and those of them with z above home
@@ -54,6 +58,24 @@ GLOBAL_FRAMES = frozenset((M.MAV_FRAME_GLOBAL, M.MAV_FRAME_GLOBAL_RELATIVE_ALT, 
 RELATIVE_ALT_FRAMES = frozenset((M.MAV_FRAME_GLOBAL_RELATIVE_ALT, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT))
 FTP_ERR_FAIL = 1
 FTP_ERR_FILE_NOT_FOUND = 10
+
+
+def _freeze_gc() -> None:
+    """Start-up is over: move its objects out of the collector's sight (``gc.freeze``), so a full
+    collection in the loop walks only what the loop made (milliseconds otherwise: a late tick)."""
+    gc.collect()
+    gc.freeze()
+
+
+def _realtime_priority(priority: int) -> None:
+    """SCHED_FIFO at *priority* (0: leave the scheduling alone); a refusal is logged, not fatal."""
+    if priority <= 0:
+        return
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        log.info("simulation loop SCHED_FIFO priority %d", priority)
+    except (AttributeError, OSError, ValueError) as exc:
+        log.warning("SCHED_FIFO priority %d refused (%s): ordinary scheduling", priority, exc)
 
 
 @dataclass
@@ -98,6 +120,8 @@ class LockstepState:
     stale: int = 0
     advances: int = 0
     keepalive_due: float = 0.0
+    repeats: int = 0
+    repeated_at: float = -math.inf
 
 
 class Sitl:
@@ -265,14 +289,15 @@ class Sitl:
         for ls in self.links:
             msgs = self._due(ls)
             if with_burst and ls.bursts:
-                msgs += [self.build(ls.link, msg_id) for msg_id in TICK_BURST]
-            ls.link.send_batch(msgs)
+                msgs += [self.build(ls.link, msg_id) for msg_id in ls.streams.burst()]
+            if msgs:
+                ls.link.send_batch(msgs)
 
     def send_burst(self, links: list[LinkState] | None = None) -> None:
         """Lockstep tick burst (docs/lockstep.md): ATTITUDE, ATTITUDE_QUATERNION, ODOMETRY and
-        LOCAL_POSITION_NED last."""
+        LOCAL_POSITION_NED last, less those the link's client switched off."""
         for ls in links if links is not None else self.links:
-            ls.link.send_batch([self.build(ls.link, msg_id) for msg_id in TICK_BURST])
+            ls.link.send_batch([self.build(ls.link, msg_id) for msg_id in ls.streams.burst()])
 
     def send_heartbeat(self) -> None:
         self._snap = None
@@ -487,6 +512,8 @@ class Sitl:
             current = self.time_us if in_us else self.time_us // 1000
             if 0 < stamp < current:
                 self._stale()
+                if st.controller == key:
+                    self._repeat_burst(ls)
                 return
         self.autopilot.now = self.time_s
         res = self.autopilot.handle_setpoint(msg)
@@ -507,6 +534,16 @@ class Sitl:
             st.advances += 1
             self.send_due_streams(with_burst=True)
             st.keepalive_due = time.monotonic() + self.cfg.lockstep.keepalive_s
+
+    def _repeat_burst(self, ls: LinkState) -> None:
+        """The controlling client answered an older tick again: tick burst k was lost on its way (or the
+        client repeats itself to find out). Send burst k again at once, instead of leaving the flight to
+        the 1 s keep-alive; at most every :data:`REPEAT_BURST_MIN_S` of wall time."""
+        now = time.monotonic()
+        if now - self.ls.repeated_at >= REPEAT_BURST_MIN_S:
+            self.ls.repeated_at = now
+            self.ls.repeats += 1
+            self.send_burst([ls])
 
     def _stale(self) -> None:
         self.ls.stale += 1
@@ -532,13 +569,21 @@ class Sitl:
             self.close()
 
     def run_realtime(self, duration_s: float | None = None) -> None:
+        """Tick k at ``start + k T / speed``; between ticks the loop sleeps in ``select`` until the next
+        tick is due or a datagram arrives (microsecond timeouts: no spinning, no busy loop)."""
         period_wall = self.period_us / 1e6 / self.cfg.speed
         self.send_heartbeat()
-        start = time.monotonic()
-        self._wall_start = start
-        k = 0
         end_us = None if duration_s is None else int(round(duration_s * 1e6))
-        while self.running:
+        # tick 0 before the schedule is anchored: the first call of the compiled paths may compile or load
+        # them (tens of ms), which would otherwise count as lateness and be caught up in a burst
+        self.advance()
+        self.send_due_streams()
+        _freeze_gc()
+        _realtime_priority(self.cfg.rt_priority)  # after the first tick: compiling stays ordinary
+        start = time.monotonic() - period_wall
+        self._wall_start = self._tick_wall = start
+        k = 1
+        while self.running and (end_us is None or self.time_us < end_us):
             due = start + k * period_wall
             now = time.monotonic()
             if now >= due:
@@ -554,15 +599,16 @@ class Sitl:
                 self._tick_wall = time.monotonic()
                 self.send_due_streams()
                 k += 1
-                if end_us is not None and self.time_us >= end_us:
-                    break
-                self.poll(0.0)
+                if self._tick_wall >= start + k * period_wall:
+                    self.poll(0.0)  # behind: serve the sockets between back-to-back ticks
                 continue
             self.poll(min(due - now, 0.1))
 
     def run_lockstep(self, duration_s: float | None = None) -> None:
         st = self.ls
         end_us = None if duration_s is None else int(round(duration_s * 1e6))
+        _freeze_gc()
+        _realtime_priority(self.cfg.rt_priority)
         self.send_heartbeat()
         self.send_due_streams(with_burst=True)
         st.keepalive_due = time.monotonic() + self.cfg.lockstep.keepalive_s
@@ -591,7 +637,7 @@ class Sitl:
         text = (f"sim {self.time_s:.3f} s in {wall:.3f} s wall; rx {rx} tx {tx} bad frames {bad}; "
                 f"rejected setpoints {self.autopilot.rejected}")
         if self.lockstep:
-            text += f"; lockstep advances {self.ls.advances} stale {self.ls.stale}"
+            text += f"; lockstep advances {self.ls.advances} stale {self.ls.stale} repeated bursts {self.ls.repeats}"
         else:
             pc = self.pacing
             text += (f"; pacing late mean {pc.late_mean_s * 1e3:.3f} ms p99 {pc.late_p99_s * 1e3:.3f} ms "

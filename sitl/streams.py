@@ -281,6 +281,11 @@ class StreamScheduler:
         self.defaults = {i: _interval_us(hz) for i, hz in default_rates_hz.items()}
         self.intervals: dict[int, int] = dict(self.defaults)
         self._next_due: dict[int, int] = {}
+        #: streams a client switched off with interval -1 (they also leave the lockstep tick burst)
+        self.disabled: set[int] = set()
+        self._burst: tuple[int, ...] = TICK_BURST
+        #: no stream is due before this simulated time (us): due() returns at once until then
+        self._earliest_us = -_NEVER_US
 
     def set_interval(self, msg_id: int, interval_us: float, now_us: int) -> bool:
         """MAV_CMD_SET_MESSAGE_INTERVAL: -1 disables, 0 restores the default, else the interval (us).
@@ -289,12 +294,25 @@ class StreamScheduler:
             return False
         if interval_us < 0:
             self.intervals[msg_id] = 0
+            self.disabled.add(msg_id)
         elif interval_us == 0:
             self.intervals[msg_id] = self.defaults.get(msg_id, 0)
+            self.disabled.discard(msg_id)
         else:
             self.intervals[msg_id] = max(1, int(round(interval_us)))
+            self.disabled.discard(msg_id)
         self._next_due[msg_id] = now_us
+        self._earliest_us = min(self._earliest_us, now_us)
+        # the burst is computed here, once, not on every tick
+        self._burst = tuple(i for i in TICK_BURST if i not in self.disabled) or TICK_BURST
         return True
+
+    def burst(self) -> tuple[int, ...]:
+        """The lockstep tick burst of this link (docs/lockstep.md): the messages of :data:`TICK_BURST` the
+        client has not switched off with interval -1, in burst order; all four if it switched off all.
+        A client that reads the whole state from ODOMETRY switches the other three off and gets one
+        message per tick instead of four."""
+        return self._burst
 
     def interval_us(self, msg_id: int) -> int:
         """MESSAGE_INTERVAL semantics: -1 disabled (or not a stream), else the interval in us."""
@@ -304,7 +322,10 @@ class StreamScheduler:
     def due(self, now_us: int) -> list[int]:
         """The streams due at *now_us*; each due time advances by whole intervals (no drift), and a
         stream that fell more than one interval behind is re-phased rather than burst."""
+        if now_us < self._earliest_us:
+            return []  # most ticks: nothing due (the fastest default stream is every 5th tick)
         out = []
+        earliest = None
         for msg_id, iv in self.intervals.items():
             if iv <= 0:
                 continue
@@ -315,7 +336,13 @@ class StreamScheduler:
                 if nxt <= now_us:
                     nxt = now_us + iv
                 self._next_due[msg_id] = nxt
+            if earliest is None or nxt < earliest:
+                earliest = nxt
+        self._earliest_us = earliest if earliest is not None else _NEVER_US
         return out
+
+
+_NEVER_US = 1 << 62
 
 
 def _interval_us(hz: float) -> int:

@@ -3,7 +3,8 @@
 Both controllers are stepped on the same states inside one closed loop (the readable one flies, the
 compiled one is fed the same state and reference) and must give the same input u at every tick to
 1e-9 relative, up to the divergence time of a preset that loses the vehicle (``paper``). The fast
-lane flies a 2 s window per preset and plant; the slow lane every bundled scenario to the end.
+lane flies a 2 s window per preset and plant; the slow lane every bundled scenario to the end (each
+with one preset and plant, in turn).
 """
 
 from __future__ import annotations
@@ -132,11 +133,17 @@ def _scenarios() -> list[str]:
     return sorted(p.stem for p in (CONFIG_ROOT / "scenarios").glob("*.yaml"))
 
 
+def _scenario_cases() -> list[tuple[str, str, str]]:
+    """Every bundled scenario once, the (preset, plant) pairs cycling so that each preset and each plant
+    flies several scenarios (every pair on every scenario would take the suite ~8 minutes: the readable
+    controller costs ~1 ms a step)."""
+    pairs = [(p, k) for k in PLANTS for p in MRAC_PRESETS]
+    return [(sc, *pairs[i % len(pairs)]) for i, sc in enumerate(_scenarios())]
+
+
 @pytest.mark.slow
-@pytest.mark.parametrize("plant_kind", PLANTS)
-@pytest.mark.parametrize("preset", MRAC_PRESETS)
-def test_compiled_step_equals_specification_on_every_scenario(preset, plant_kind):
-    for scenario in _scenarios():
-        twin, rec = fly_twin(preset, plant_kind, scenario)
-        n = assert_equal_until_divergence(twin, rec)
-        assert n >= 100, (scenario, n)
+@pytest.mark.parametrize(("scenario", "preset", "plant_kind"), _scenario_cases())
+def test_compiled_step_equals_specification_on_every_scenario(scenario, preset, plant_kind):
+    twin, rec = fly_twin(preset, plant_kind, scenario)
+    n = assert_equal_until_divergence(twin, rec)
+    assert n >= 100, (scenario, n)

@@ -165,3 +165,79 @@ def test_clock_deadlines_are_absolute_late_ticks_run_and_stalls_skip():
     assert end - clock.deadline(k) < 0.01  # back on the grid, not shifted by the stall
     summary = stats.summary_ms()
     assert summary["loop_overruns"] == stats.overruns and summary["loop_jitter_p99_ms"] >= 0
+
+
+def test_clock_spins_only_the_last_stretch_and_keeps_absolute_deadlines():
+    from quad_offboard.service.timing import SPIN_S_COARSE, SPIN_S_PRECISE, precise_event_loop
+
+    async def run():
+        clock = FixedRateClock(0.004)
+        ends = []
+        for _ in range(20):
+            k = await clock.tick()
+            ends.append(asyncio.get_running_loop().time() - clock.deadline(k))
+        return clock, ends
+
+    loop = precise_event_loop()
+    try:
+        clock, ends = loop.run_until_complete(run())
+    finally:
+        loop.close()
+    assert clock.spin_s == SPIN_S_PRECISE and min(ends) >= 0.0  # never early
+    clock2, _ = asyncio.run(run())  # the default (epoll) loop rounds timeouts to ms: a longer spin
+    assert clock2.spin_s == SPIN_S_COARSE
+
+
+def test_phase_lock_moves_the_grid_just_after_the_telemetry():
+    from quad_offboard.service.timing import PhaseLock
+
+    async def run():
+        clock = FixedRateClock(0.004)
+        lock = PhaseLock(0.004, margin_s=0.0005, window=16)
+        t0 = clock.t0
+        for i in range(16):  # telemetry arrives 1.3 ms after each deadline, so it waits 2.7 ms to be used
+            clock.k = i + 1
+            lock.observe(clock.deadline(i) + 0.0013, clock, free=True)
+        return t0, clock, lock
+
+    t0, clock, lock = asyncio.run(run())
+    assert lock.shifts == 1
+    # the deadlines moved 1.8 ms later: now 0.5 ms after each arrival
+    assert abs((clock.t0 - t0) - 0.0018) < 1e-6
+
+
+def test_gc_guard_freezes_start_up_and_gives_everything_back():
+    import gc
+    import sys
+
+    from quad_offboard.service.timing import GcGuard
+
+    threshold, switch = gc.get_threshold(), sys.getswitchinterval()
+    guard = GcGuard(refreeze_ticks=2)
+    guard.start()
+    try:
+        assert gc.get_freeze_count() > 0 and sys.getswitchinterval() == pytest.approx(0.0005)
+        guard.tick()
+        guard.tick()
+    finally:
+        guard.stop()
+    assert gc.get_freeze_count() == 0 and gc.get_threshold() == threshold and sys.getswitchinterval() == switch
+
+
+def test_stream_burst_leaves_out_switched_off_streams_and_due_is_cheap_between():
+    from pymavlink.dialects.v20 import ardupilotmega as m
+
+    from sitl.streams import TICK_BURST, StreamScheduler
+
+    s = StreamScheduler({m.MAVLINK_MSG_ID_ATTITUDE: 50, m.MAVLINK_MSG_ID_ODOMETRY: 50,
+                         m.MAVLINK_MSG_ID_HEARTBEAT: 1})
+    assert s.burst() == TICK_BURST
+    for mid in (m.MAVLINK_MSG_ID_ATTITUDE, m.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, m.MAVLINK_MSG_ID_LOCAL_POSITION_NED):
+        assert s.set_interval(mid, -1, 0)
+    assert s.burst() == (m.MAVLINK_MSG_ID_ODOMETRY,)
+    assert s.set_interval(m.MAVLINK_MSG_ID_ODOMETRY, -1, 0)
+    assert s.burst() == TICK_BURST  # never an empty tick
+    s.set_interval(m.MAVLINK_MSG_ID_ODOMETRY, 0, 0)
+    assert sorted(s.due(0)) == sorted([m.MAVLINK_MSG_ID_ODOMETRY, m.MAVLINK_MSG_ID_HEARTBEAT])
+    assert s.due(4000) == [] and s.due(16000) == []
+    assert s.due(20000) == [m.MAVLINK_MSG_ID_ODOMETRY]  # 50 Hz: every 20 ms, no drift

@@ -103,3 +103,42 @@ def test_time_is_frozen_without_setpoints_but_commands_are_answered(client):
     assert lp.time_boot_ms == odo.time_usec // 1000 + 1000
     assert lp.z < z0 - 0.5  # climbed
     assert client.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 21196) == M.MAV_RESULT_ACCEPTED
+
+
+def test_a_stale_answer_of_the_controller_repeats_the_tick_burst_at_once(client):
+    """A lost tick burst: the client answers the previous tick again and gets burst k again at once,
+    not after the 1 s keep-alive (issue 10: a lost datagram must not end in a telemetry timeout)."""
+    _, _, lp = tick(client, None)
+    setpoint(client, lp.time_boot_ms)
+    _, _, lp = tick(client, lp.time_boot_ms)  # the client is the controller; now at tick k
+    client.drain()
+    t0 = time.monotonic()
+    setpoint(client, lp.time_boot_ms - 4)  # its answer to tick k-1 again: "I never got burst k"
+    _, odo, lp2 = tick(client, lp.time_boot_ms - 1, timeout=0.9)
+    assert lp2.time_boot_ms == lp.time_boot_ms and odo.time_usec == lp.time_boot_ms * 1000
+    assert time.monotonic() - t0 < 0.5  # the keep-alive would come 1 s after the last setpoint
+
+
+def test_the_burst_leaves_out_what_the_client_switched_off(client):
+    """A client that reads the state from ODOMETRY switches the other three off: one message a tick."""
+    off = (M.MAVLINK_MSG_ID_ATTITUDE, M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED)
+    try:
+        for mid in off:
+            assert client.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, mid, -1) == M.MAV_RESULT_ACCEPTED
+        client.drain()
+        odo = client.conn.recv_match(type="ODOMETRY", blocking=True, timeout=3.0)  # keep-alive or burst
+        assert odo is not None
+        now_ms = odo.time_usec // 1000
+        setpoint(client, now_ms)
+        seen = []
+        deadline = time.monotonic() + 0.5
+        while time.monotonic() < deadline:
+            m = client.conn.recv_match(blocking=True, timeout=0.1)
+            if m is not None and m.get_type() in ("ATTITUDE", "ATTITUDE_QUATERNION", "LOCAL_POSITION_NED",
+                                                  "ODOMETRY"):
+                seen.append((m.get_type(), getattr(m, "time_boot_ms", None) or m.time_usec // 1000))
+        assert ("ODOMETRY", now_ms + 4) in seen
+        assert not [s for s in seen if s[0] != "ODOMETRY"], seen
+    finally:
+        for mid in off:  # back to the defaults: the full burst for the other tests of the module
+            client.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, mid, 0)

@@ -33,6 +33,9 @@ def add_flight_arguments(parser: argparse.ArgumentParser, scenario_default: str 
     parser.add_argument("--rate", type=float, metavar="HZ", help="controller rate (default 250)")
     parser.add_argument("--heading", choices=("scenario", "current"),
                         help="operating-point heading: the scenario's heading_deg (default) or the vehicle's")
+    parser.add_argument("--rt-priority", type=int, metavar="N",
+                        help="run the flight loop SCHED_FIFO at priority N (1-99; needs root or CAP_SYS_NICE; "
+                        "0 = ordinary scheduling, the default)")
     parser.add_argument("--lockstep", action="store_true",
                         help="step once per telemetry tick of a lockstep SITL (docs/lockstep.md)")
     parser.add_argument("--duration", type=float, metavar="S",
@@ -56,7 +59,8 @@ def flight_config(args: argparse.Namespace):
     cfg = load_fly_config(args.config)
     overrides: dict[str, Any] = {}
     for flag, key in (("controller", "controller"), ("output", "output"), ("autopilot", "autopilot"),
-                      ("rate", "rate_hz"), ("end", "end_action"), ("heading", "heading")):
+                      ("rate", "rate_hz"), ("end", "end_action"), ("heading", "heading"),
+                      ("rt_priority", "rt_priority")):
         value = getattr(args, flag, None)
         if value is not None:
             overrides[key] = value

@@ -18,9 +18,8 @@ from dataclasses import dataclass
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
-from scipy.spatial.transform import Rotation
 
-from quad_offboard.link.connection import MavlinkConnection, Message, wait_with_timeout
+from quad_offboard.link.connection import MavlinkConnection, Message
 from quad_offboard.link.session import AutopilotSession
 from quad_offboard.vehicle import body_rates_to_euler_rates, rotation_matrix
 
@@ -84,9 +83,19 @@ class _Attitude:
 
 
 def quaternion_to_euler(q_wxyz: np.ndarray | list[float]) -> np.ndarray:
-    """MAVLink quaternion [w, x, y, z] -> ZYX Euler [phi, theta, psi] (scipy's conversion)."""
+    """MAVLink quaternion [w, x, y, z] -> ZYX Euler [phi, theta, psi].
+
+    Written out in ``math`` (normalised first, the pitch argument clamped at the poles) rather than
+    with scipy's ``Rotation``: this runs for every attitude message, and scipy's object costs about
+    100 us a call against about 2 us here; the result equals ``Rotation.as_euler("ZYX")``."""
     w, x, y, z = (float(v) for v in q_wxyz)
-    yaw, pitch, roll = Rotation.from_quat([x, y, z, w]).as_euler("ZYX")
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    if not n > 0.0 or not math.isfinite(n):
+        return np.array([math.nan, math.nan, math.nan])
+    w, x, y, z = w / n, x / n, y / n, z / n
+    roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+    pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
+    yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
     return np.array([roll, pitch, yaw])
 
 
@@ -114,6 +123,8 @@ class TelemetryState:
         self.last_tick: TelemetrySample | None = None
         self.ticks = 0
         self._tick_waiters: list[tuple[int | None, asyncio.Future]] = []
+        #: sample() of the current position/attitude, built once per update (the loop asks several times)
+        self._sample: TelemetrySample | None = None
 
     def close(self) -> None:
         """Stop listening."""
@@ -147,6 +158,7 @@ class TelemetryState:
             return
         else:
             return
+        self._sample = None
         self.counts[mtype] += 1
         self._stamps[mtype] = (tb, now)
         if self.vehicle_time_ms is not None and tb < self.vehicle_time_ms - 1000:
@@ -193,14 +205,18 @@ class TelemetryState:
     # ------------------------------------------------------------- queries
     def sample(self) -> TelemetrySample | None:
         """The newest estimate, or None until both a position and an attitude have arrived."""
+        if self._sample is not None:
+            return self._sample
         pos, att = self._position, self._attitude
         if pos is None or att is None:
             return None
         phi, theta, _ = att.euler
         euler_rates = body_rates_to_euler_rates(phi, theta, att.body_rates)
         x_p = np.concatenate([pos.pos, att.euler, pos.vel, euler_rates])
-        return TelemetrySample(x_p, att.body_rates.copy(), max(pos.time_boot_ms, att.time_boot_ms),
-                               pos.time_boot_ms, att.time_boot_ms, max(pos.time_local, att.time_local))
+        x_p.flags.writeable = False  # shared by every caller until the next message
+        self._sample = TelemetrySample(x_p, att.body_rates.copy(), max(pos.time_boot_ms, att.time_boot_ms),
+                                       pos.time_boot_ms, att.time_boot_ms, max(pos.time_local, att.time_local))
+        return self._sample
 
     @property
     def x_p(self) -> np.ndarray | None:
@@ -247,9 +263,21 @@ class TelemetryState:
         has already arrived (the lockstep client waits for "tick k"). ``TimeoutError`` otherwise."""
         if after_ms is not None and self.last_tick is not None and self.last_tick.time_boot_ms > after_ms:
             return self.last_tick
-        entry = (after_ms, asyncio.get_running_loop().create_future())
+        loop = asyncio.get_running_loop()
+        fut = loop.create_future()
+        entry = (after_ms, fut)
         self._tick_waiters.append(entry)
+        # the future itself is awaited, with a timer that fails it: ``asyncio.wait_for`` would add a waiter
+        # future and a callback in between, two more turns of the event loop per tick (lockstep's hot path)
+        timer = None if timeout is None else loop.call_later(timeout, _expire, fut, timeout)
         try:
-            return await wait_with_timeout(entry[1], timeout)
+            return await fut
         finally:
+            if timer is not None:
+                timer.cancel()
             self._tick_waiters.remove(entry)
+
+
+def _expire(fut: asyncio.Future, timeout: float) -> None:
+    if not fut.done():
+        fut.set_exception(TimeoutError(f"timed out after {timeout:g} s"))

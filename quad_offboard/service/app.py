@@ -20,6 +20,7 @@ from quad_offboard.service.runner import (
     FlyRequest,
     install_signal_handlers,
 )
+from quad_offboard.service.timing import precise_event_loop
 
 log = logging.getLogger("quad_offboard.service")
 
@@ -105,7 +106,10 @@ def run_flight(req: FlyRequest, controller_factory=None) -> FlightResult:
     """Synchronous wrapper with logging set up; never leaves the event loop or the log open."""
     handlers = setup_logging(req.log_dir, quiet_console=req.dashboard)
     try:
-        return asyncio.run(fly_async(req, controller_factory))
+        if hasattr(asyncio, "Runner"):  # 3.11+: the loop on select(), microsecond timeouts (timing.py)
+            with asyncio.Runner(loop_factory=precise_event_loop) as runner:
+                return runner.run(fly_async(req, controller_factory))
+        return asyncio.run(fly_async(req, controller_factory))  # epoll: the clock spins longer instead
     except TimeoutError as exc:  # a link-level timeout that escaped the runner
         log.error("link timeout: %s", exc)
         raise SystemExit(EXIT_LINK_LOST) from exc

@@ -6,6 +6,12 @@ jitter against its absolute deadlines, the telemetry-to-setpoint latency (teleme
 setpoint handed to the socket), the compute time per tick and the TIMESYNC link latency, and writes
 ``bench/results/bench_fly.json``.
 
+``--repeat N`` repeats it and reports min / median / max of every figure (the machine is shared: one
+run is not a figure), with the SITL's pacing lateness while flying (from its log) and the fly process's
+peak RSS (wait4); ``--dashboard`` flies with the dashboard in a pseudo-terminal; ``--rt-priority N``
+runs both fly and the SITL SCHED_FIFO. ``--lockstep``: the same flight in lockstep, the figure is the
+simulated seconds per wall second of the control phase -> ``bench/results/bench_fly_lockstep.json``.
+
 ``--agreement S1 S2 ...``: lockstep ``fly`` (SITL with ideal motors) against ``simulate`` on each
 scenario -> ``bench/results/bench_fly_agreement.json``.
 
@@ -14,6 +20,7 @@ rate plant, flown through the SITL's PX4-like rate loop) for each preset of ``--
 position error over the last 4 s -> ``bench/results/bench_fly_rates_circle.json``.
 
     .venv/bin/python bench/bench_fly.py [--duration 20] [--rate 250] [--scenario circle] [--controller P]
+        [--repeat N] [--dashboard] [--rt-priority N] [--lockstep] [--out NAME.json]
     .venv/bin/python bench/bench_fly.py --rates-circle [--presets recommended fixed]
     .venv/bin/python bench/bench_fly.py --agreement elevation circle heading payload [--controller P]
     quad-offboard bench [same flags]
@@ -23,13 +30,18 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import platform
+import re
+import shlex
 import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
+
+import numpy as np
 
 from quad_offboard.service.sitl_process import start_sitl
 
@@ -39,24 +51,59 @@ KEYS = ("loop_jitter_p50_ms", "loop_jitter_p99_ms", "loop_jitter_max_ms", "laten
         "latency_max_ms", "compute_p50_ms", "compute_p99_ms", "loop_overruns")
 
 
+PACING_RE = re.compile(r"pacing late mean ([\d.]+) ms p99 ([\d.]+) ms max ([\d.]+) ms overruns (\d+)")
+
+
 def fly_once(scenario: str, work: Path, lockstep: bool, flags: list[str], timeout: float,
-             sitl_extra: tuple[str, ...] = ()) -> tuple[int, dict, float]:
-    """Start the SITL, fly, stop the SITL; returns (exit code, fly --json document, wall s)."""
+             sitl_extra: tuple[str, ...] = (), dashboard: bool = False, extras: dict | None = None
+             ) -> tuple[int, dict, float]:
+    """Start the SITL, fly, stop the SITL; returns (exit code, fly --json document, wall s).
+
+    *extras*, if given, receives ``fly_peak_rss_mb`` (the fly process's own maximum RSS, from wait4) and
+    the SITL's pacing summary (``sitl_late_*_ms``, real time only) from its log."""
     work.mkdir(parents=True, exist_ok=True)
     sitl = start_sitl(scenario, lockstep=lockstep, log_path=work / "sitl.log", extra=sitl_extra)
     try:
         t0 = time.monotonic()
         cmd = [sys.executable, "-m", "quad_offboard", "fly", "--connect", sitl.url, "--scenario", scenario,
-               "--headless", "--end", "hold", "--log", str(work / "log"), "--json", str(work / "fly.json"),
-               *(["--lockstep"] if lockstep else []), *flags]
-        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
+               "--dashboard" if dashboard else "--headless", "--end", "hold", "--log", str(work / "log"),
+               "--json", str(work / "fly.json"), *(["--lockstep"] if lockstep else []), *flags]
+        if dashboard:  # the dashboard needs a terminal: give it a pseudo-terminal of 120 x 40
+            cmd = ["script", "-qfec", "stty cols 120 rows 40; " + shlex.join(cmd), "/dev/null"]
+        with open(work / "fly.out", "w") as out:
+            proc = subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+            try:
+                _, status, usage = _wait4(proc.pid, timeout)
+            except TimeoutError:
+                proc.kill()
+                proc.wait()
+                raise
+            proc.returncode = os.waitstatus_to_exitcode(status)
         wall = time.monotonic() - t0
     finally:
         sitl.stop()
+    if extras is not None:
+        extras["fly_peak_rss_mb"] = usage.ru_maxrss / 1024.0  # Linux: kB
+        m = PACING_RE.search((work / "sitl.log").read_text()) if (work / "sitl.log").exists() else None
+        if m:
+            extras.update(sitl_late_mean_ms=float(m.group(1)), sitl_late_p99_ms=float(m.group(2)),
+                          sitl_late_max_ms=float(m.group(3)), sitl_overruns=int(m.group(4)))
     if not (work / "fly.json").exists():
-        print(proc.stderr[-3000:], file=sys.stderr)
+        print((work / "fly.out").read_text()[-3000:], file=sys.stderr)
         return proc.returncode or 1, {}, wall
     return proc.returncode, json.loads((work / "fly.json").read_text()), wall
+
+
+def _wait4(pid: int, timeout: float):
+    """``os.wait4`` with a timeout: (pid, status, rusage of that child alone)."""
+    deadline = time.monotonic() + timeout
+    while True:
+        got, status, usage = os.wait4(pid, os.WNOHANG)
+        if got == pid:
+            return got, status, usage
+        if time.monotonic() > deadline:
+            raise TimeoutError(f"fly did not finish within {timeout:g} s")
+        time.sleep(0.05)
 
 
 def machine() -> dict:
@@ -65,36 +112,72 @@ def machine() -> dict:
             "loadavg_1min_at_end": load[0]}
 
 
+#: Figures of the same benchmark before the real-time/lockstep plumbing of issue 7 (recommended
+#: controller, the committed bench/results/bench_fly.json, load 4.5; lockstep: circle, fixed, load 0.9)
+BEFORE = {"loop_jitter_p50_ms": 0.886, "loop_jitter_p99_ms": 4.195, "latency_p50_ms": 1.764,
+          "latency_p99_ms": 7.268, "lockstep_realtime_factor": 2.45}
+RANGE_KEYS = ("loop_jitter_p50_ms", "loop_jitter_p99_ms", "latency_p50_ms", "latency_p99_ms", "compute_p99_ms",
+              "sitl_late_p99_ms", "fly_peak_rss_mb", "rms_error_last4s_m", "realtime_factor", "load_1min")
+
+
+def _ranges(runs: list[dict]) -> dict:
+    out = {}
+    for k in RANGE_KEYS:
+        vals = [r[k] for r in runs if isinstance(r.get(k), (int, float))]
+        if vals:
+            out[k] = {"min": min(vals), "median": float(np.median(vals)), "max": max(vals)}
+    return out
+
+
 def realtime(args: argparse.Namespace) -> int:
-    work = Path(tempfile.mkdtemp(prefix="bench-fly-"))
-    code, doc, wall = fly_once(args.scenario, work, False,
-                               ["--rate", str(args.rate), "--duration", str(args.duration), "--output",
-                                args.output, "--controller", args.controller], args.duration + 90)
-    if not doc:
-        return 1
-    timing = doc["timing"]
+    """Real time (or with ``--lockstep`` the lockstep speed-up), ``--repeat`` runs, ranges reported."""
+    runs = []
+    prio = ["--rt-priority", str(args.rt_priority)] if args.rt_priority else []
+    for i in range(args.repeat):
+        work = Path(tempfile.mkdtemp(prefix="bench-fly-"))
+        extras: dict = {}
+        flags = ["--rate", str(args.rate), "--duration", str(args.duration), "--output", args.output,
+                 "--controller", args.controller, *prio]
+        code, doc, wall = fly_once(args.scenario, work, args.lockstep, flags, args.duration + 120,
+                                   sitl_extra=(f"--rt-priority={args.rt_priority}",) if prio else (),
+                                   dashboard=args.dashboard, extras=extras)
+        if not doc:
+            runs.append({"exit_code": code, "failed": True, "load_1min": os.getloadavg()[0]})
+            continue
+        timing = doc["timing"]
+        run = {"exit_code": code, "ticks": doc["ticks"], "wall_s": wall, **{k: timing.get(k) for k in KEYS},
+               "realtime_factor": timing.get("realtime_factor"), "lockstep_resends": timing.get("lockstep_resends"),
+               "timesync_latency_ms_p99": doc["link_latency"].get("timesync_latency_ms_p99"),
+               "rms_error_last4s_m": doc.get("rms_error_last4s_m"), "failsafe": doc["failsafe"],
+               "load_1min": os.getloadavg()[0], **extras}
+        runs.append(run)
+
+        def f(key: str, digits: int = 3, run: dict = run) -> str:
+            v = run.get(key)
+            return f"{v:.{digits}f}" if isinstance(v, (int, float)) else "-"
+        print(f"  run {i + 1}/{args.repeat}: jitter p50/p99 {f('loop_jitter_p50_ms')}/{f('loop_jitter_p99_ms')} ms, "
+              f"latency p50/p99 {f('latency_p50_ms')}/{f('latency_p99_ms')} ms, compute p99 "
+              f"{f('compute_p99_ms')} ms, SITL late p99 {f('sitl_late_p99_ms')} ms, x real time "
+              f"{f('realtime_factor', 2)}, fly RSS {f('fly_peak_rss_mb', 0)} MB, exit {code}, "
+              f"load {f('load_1min', 1)}", flush=True)
+    mode = "lockstep" if args.lockstep else "realtime"
     result = {
-        "benchmark": "bench_fly realtime", "scenario": args.scenario, "controller": args.controller,
-        "rate_hz": args.rate, "duration_s": args.duration, "output": args.output, "exit_code": code,
-        "ticks": doc["ticks"], "wall_s": wall, **{k: timing.get(k) for k in KEYS},
-        "timesync_latency_ms_p50": doc["link_latency"].get("timesync_latency_ms_p50"),
-        "timesync_latency_ms_p99": doc["link_latency"].get("timesync_latency_ms_p99"),
-        "rms_error_last4s_m": doc.get("rms_error_last4s_m"), "failsafe": doc["failsafe"],
-        "machine": machine(),
+        "benchmark": f"bench_fly {mode}", "scenario": args.scenario, "controller": args.controller,
+        "rate_hz": args.rate, "duration_s": args.duration, "output": args.output, "dashboard": args.dashboard,
+        "rt_priority": args.rt_priority, "repeat": args.repeat, "ranges": _ranges(runs), "runs": runs,
+        "before": BEFORE, "machine": machine(),
     }
-    out = RESULTS / "bench_fly.json"
+    name = args.out or ("bench_fly_lockstep.json" if args.lockstep else "bench_fly.json")
+    out = RESULTS / name
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(result, indent=2) + "\n")
-    print(f"bench_fly: {args.duration:g} s real time at {args.rate:g} Hz ({args.output}, {args.controller}), "
-          f"{doc['ticks']} ticks, load {result['machine']['loadavg_1min_at_end']:.1f} on "
-          f"{result['machine']['cpus']} cpus")
-    for k in KEYS:
-        v = timing.get(k)
-        print(f"  {k:<24} {v:.4g}" if isinstance(v, (int, float)) else f"  {k:<24} {v}")
-    print(f"  timesync latency p50/p99 {result['timesync_latency_ms_p50']} / "
-          f"{result['timesync_latency_ms_p99']} ms")
-    print(f"  exit {code}, failsafe {doc['failsafe']}; written {out}")
-    return 0 if code == 0 else 1
+    print(f"bench_fly {mode}: {args.duration:g} s at {args.rate:g} Hz ({args.output}, {args.controller}"
+          f"{', dashboard' if args.dashboard else ''}{f', SCHED_FIFO {args.rt_priority}' if args.rt_priority else ''}"
+          f"), {args.repeat} runs on {result['machine']['cpus']} cpus; min / median / max:")
+    for k, r in result["ranges"].items():
+        print(f"  {k:<24} {r['min']:.4g} / {r['median']:.4g} / {r['max']:.4g}")
+    print(f"  written {out}")
+    return 0 if all(r.get("exit_code") == 0 for r in runs) else 1
 
 
 def rates_circle(args: argparse.Namespace) -> int:
@@ -123,8 +206,6 @@ def rates_circle(args: argparse.Namespace) -> int:
 def simulate_metrics(scenario: str, controller: str, plant_kind: str = "thrust-torque",
                      rate_hz: float = 250.0) -> dict:
     """``simulate`` of *scenario* with *controller* (the in-process reference of the agreement check)."""
-    import math
-
     from quad_offboard.control.factory import build_controller
     from quad_offboard.metrics import compute_metrics
     from quad_offboard.scenario import load_scenario
@@ -182,6 +263,13 @@ def add_arguments(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--controller", default="recommended")
     ap.add_argument("--output", default="thrust-torque", choices=("thrust-torque", "rates"))
     ap.add_argument("--rates-circle", action="store_true", help="the rates-output comparison instead")
+    ap.add_argument("--repeat", type=int, default=1, help="runs of the real-time (or lockstep) benchmark")
+    ap.add_argument("--lockstep", action="store_true",
+                    help="fly + SITL in lockstep: simulated seconds per wall second of the control phase")
+    ap.add_argument("--dashboard", action="store_true", help="fly with the dashboard (in a pseudo-terminal)")
+    ap.add_argument("--rt-priority", type=int, default=0, metavar="N",
+                    help="SCHED_FIFO priority for fly and the SITL (0: ordinary scheduling)")
+    ap.add_argument("--out", metavar="NAME", help="file name under bench/results/ (default by mode)")
     ap.add_argument("--presets", nargs="+", default=["recommended", "fixed"])
     ap.add_argument("--agreement", nargs="+", metavar="SCENARIO",
                     help="fly these scenarios in lockstep and compare the metrics with simulate")

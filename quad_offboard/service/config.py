@@ -37,8 +37,16 @@ class FlyConfig:
     output: OutputKind = "thrust-torque"
     autopilot: Literal["auto", "px4", "ardupilot"] = "auto"
     rate_hz: float = 250.0
-    #: Telemetry rate requested with SET_MESSAGE_INTERVAL (LOCAL_POSITION_NED, ATTITUDE), Hz.
+    #: Telemetry rate requested with SET_MESSAGE_INTERVAL (ODOMETRY, or LOCAL_POSITION_NED + ATTITUDE), Hz.
     telemetry_hz: float = 250.0
+    #: Where the state comes from: ``odometry`` (one message a tick), ``split`` (LOCAL_POSITION_NED +
+    #: ATTITUDE, two) or ``auto``: ODOMETRY if the autopilot accepts the stream at telemetry_hz (PX4), else
+    #: split (ArduPilot sends no ODOMETRY). With ODOMETRY the duplicates are switched off (docs/fly.md).
+    telemetry_source: Literal["auto", "odometry", "split"] = "auto"
+    #: SCHED_FIFO priority of the flight loop (1-99; 0 = ordinary scheduling), taken after start-up and
+    #: given back after the flight. On a loaded machine an ordinary process is preempted for a whole time
+    #: slice (about 3 ms here), which is the loop's jitter p99; needs root or CAP_SYS_NICE (docs/fly.md).
+    rt_priority: int = 0
     #: Heading of the operating point: ``scenario`` (its heading_deg) or ``current``.
     heading: Literal["scenario", "current"] = "scenario"
     #: Safe hover setpoints streamed before asking for OFFBOARD (PX4 wants > 2 Hz for >= 1 s).
@@ -57,6 +65,8 @@ class FlyConfig:
     def __post_init__(self) -> None:
         if not 1.0 <= self.rate_hz <= 2000.0:
             raise ConfigError(f"rate_hz: must be in [1, 2000] Hz, got {self.rate_hz:g}")
+        if not 0 <= self.rt_priority <= 99:
+            raise ConfigError(f"rt_priority: must be in 0..99 (0 = ordinary scheduling), got {self.rt_priority}")
         if self.telemetry_hz <= 0:
             raise ConfigError(f"telemetry_hz: must be positive, got {self.telemetry_hz:g}")
         if self.prearm_stream_s < 1.0:

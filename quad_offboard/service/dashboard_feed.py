@@ -19,7 +19,7 @@ def _loop_rate_hz(runner: FlightRunner) -> float:
     rec = runner.recorder
     if rec is None or len(rec) < 3:
         return math.nan
-    dts = [tt["loop_dt_ms"] for tt in rec.timing[-50:] if math.isfinite(tt["loop_dt_ms"])]
+    dts = [dt for dt in rec.recent_loop_dt_ms(50) if math.isfinite(dt)]
     return 1e3 / float(np.mean(dts)) if dts else math.nan
 
 
@@ -55,8 +55,7 @@ def snapshot(runner: FlightRunner):
         output_names=tuple(plant.output_names) if plant is not None else ("z", "y", "x", "psi"),
         y=None if out is None else np.asarray(out.y), y_m=None if out is None else np.asarray(out.y_m),
         r=None if out is None else np.asarray(out.r), e=None if out is None else np.asarray(out.e),
-        y_d=runner.recorder.y_d[-1] if getattr(runner, "recorder", None) is not None and runner.recorder.y_d
-        else None,
+        y_d=runner.recorder.last_y_d if getattr(runner, "recorder", None) is not None else None,
         input_names=tuple(plant.input_names) if plant is not None else (),
         u=None if out is None else np.asarray(out.u), u_min=np.asarray(u_min), u_max=np.asarray(u_max),
         theta_dev=None if out is None else out.diagnostics.get("theta_dev_norm"),

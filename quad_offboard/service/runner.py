@@ -26,6 +26,7 @@ import logging
 import math
 import signal
 import time
+from array import array
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -54,7 +55,7 @@ from quad_offboard.service.supervisor import (
     check_state,
     check_telemetry,
 )
-from quad_offboard.service.timing import FixedRateClock, TimingStats
+from quad_offboard.service.timing import FixedRateClock, GcGuard, PhaseLock, RealtimePriority, TimingStats
 from quad_offboard.sim.closed_loop import divergence
 from quad_offboard.vehicle.dynamics import INPUT_NAMES, OUTPUT_INDICES, RATE_INPUT_NAMES
 from quad_offboard.vehicle.params import VehicleParams, load_vehicle
@@ -77,6 +78,9 @@ ATTITUDE_SOURCES = ("ATTITUDE", "ATTITUDE_QUATERNION", "ODOMETRY")
 PILOT_KINDS = ("pilot", "signal")
 #: SET_POSITION_TARGET_LOCAL_NED type_mask: position + yaw (velocity, acceleration, yaw rate ignored).
 POSITION_ONLY_MASK = 0b0000_1001_1111_1000
+#: Lockstep: wall time without the next tick after which the last answer is sent again (a lost
+#: datagram costs this, not a telemetry timeout); far above a tick's round trip (< 1 ms).
+LOCKSTEP_RESEND_S = 0.05
 
 
 class FlightAbort(RuntimeError):
@@ -108,57 +112,92 @@ class FlyRequest:
 
 class TickRecorder:
     """Collects the control phase, one entry per controller tick, and writes each tick to the
-    controller log (the sim engineer's :class:`ControllerLogWriter`, flushed every row) at once."""
+    controller log (the sim engineer's :class:`ControllerLogWriter`, flushed every row) at once.
+
+    Kept as flat ``array('d')`` columns, not one object per tick: a 20 s flight at 250 Hz used to keep
+    5000 :class:`ControlOutput` objects, dicts and arrays (memory, and objects for the garbage collector
+    to walk); now an append copies a few doubles."""
 
     def __init__(self, meta: dict[str, Any], input_names: tuple[str, ...],
                  log_path: Path | None = None) -> None:
         self.meta = meta
         self.input_names = input_names
         self.writer = ControllerLogWriter(log_path, meta, input_names) if log_path else None
-        self.t: list[float] = []
-        self.x: list[np.ndarray] = []
-        self.y_d: list[np.ndarray] = []
-        self.outs: list[ControlOutput] = []
-        self.timing: list[dict[str, float]] = []
-        self.saturated: list[tuple[bool, ...]] = []
+        self.t = array("d")
+        self._x = array("d")
+        self._cols = {k: array("d") for k in ("y_d", "y_m", "e", "r", "u")}
+        self.diagnostics: dict[str, array] = {}
+        self.timing = {k: array("d") for k in TIMING_FIELDS}
+        self.saturated = array("B")  # bit i: input i was clipped by the output limits
 
     def append(self, t: float, x: np.ndarray, y_d: np.ndarray, out: ControlOutput, sp: Setpoint,
                timing: dict[str, float]) -> None:
+        n = len(self.t)
         self.t.append(t)
-        self.x.append(np.array(x, float))
-        self.y_d.append(np.array(y_d, float))
-        self.outs.append(out)
-        self.timing.append(timing)
-        self.saturated.append(sp.saturated)
+        self._x.extend(_padded(x, 12))
+        cols = self._cols
+        cols["y_d"].extend(_padded(y_d, 4))
+        cols["y_m"].extend(_padded(out.y_m, 4))
+        cols["e"].extend(_padded(out.e, 4))
+        cols["r"].extend(_padded(out.r, 4))
+        cols["u"].extend(_padded(out.u, 4))
+        for k, v in out.diagnostics.items():
+            if not np.isscalar(v):
+                continue
+            col = self.diagnostics.get(k)
+            if col is None:  # a key first seen now: NaN for the ticks before
+                col = self.diagnostics[k] = array("d", [math.nan]) * n
+            col.append(float(v))
+        for col in self.diagnostics.values():
+            if len(col) == n:  # a key this tick did not report
+                col.append(math.nan)
+        for k, col in self.timing.items():
+            col.append(float(timing.get(k, math.nan)))
+        self.saturated.append(sum(1 << i for i, s in enumerate(sp.saturated) if s))
         if self.writer is not None:
             self.writer.write_tick(t, x, y_d, out, timing)
 
     def __len__(self) -> int:
         return len(self.t)
 
+    @property
+    def last_y_d(self) -> np.ndarray | None:
+        """y_d of the newest tick (the dashboard's)."""
+        return np.array(self._cols["y_d"][-4:]) if len(self.t) else None
+
+    def recent_loop_dt_ms(self, n: int) -> list[float]:
+        """loop_dt_ms of the last *n* ticks."""
+        return list(self.timing["loop_dt_ms"][-n:])
+
     def record(self, summary: dict[str, Any]) -> FlightRecord:
         """The flown ticks as the shared :class:`FlightRecord` (what ``compute_metrics`` reads)."""
         n = len(self.t)
-        x = np.array(self.x, float).reshape(n, 12)
+        x = np.array(self._x, float).reshape(n, 12)
 
-        def stack(get) -> np.ndarray:
-            return np.array([np.asarray(get(o), float)[:4] for o in self.outs]).reshape(n, 4)
+        def col(name: str) -> np.ndarray:
+            return np.array(self._cols[name], float).reshape(n, 4)
 
-        keys = sorted({k for o in self.outs for k, v in o.diagnostics.items() if np.isscalar(v)})
         return FlightRecord(
             meta=dict(self.meta, input_names=list(self.input_names)), t=np.array(self.t, float), x=x,
-            y=x[:, list(OUTPUT_INDICES)], y_m=stack(lambda o: o.y_m),
-            y_d=np.array(self.y_d, float).reshape(n, 4), e=stack(lambda o: o.e), r=stack(lambda o: o.r),
-            u=stack(lambda o: o.u),
-            diagnostics={k: np.array([float(o.diagnostics.get(k, math.nan)) for o in self.outs])
-                         for k in keys},
-            timing={k: np.array([tt.get(k, math.nan) for tt in self.timing], float) for k in TIMING_FIELDS},
+            y=x[:, list(OUTPUT_INDICES)], y_m=col("y_m"), y_d=col("y_d"), e=col("e"), r=col("r"), u=col("u"),
+            diagnostics={k: np.array(v, float) for k, v in sorted(self.diagnostics.items())},
+            timing={k: np.array(v, float) for k, v in self.timing.items()},
             summary=summary)
 
     def close(self, summary: dict[str, Any]) -> None:
         if self.writer is not None:
             self.writer.close(summary)
             self.writer = None
+
+
+def _padded(v, size: int) -> np.ndarray:
+    """*v* as *size* floats (a 9-state x_p of the rate plant leaves the rates NaN, as the log does)."""
+    a = np.asarray(v, float).ravel()
+    if a.size == size:
+        return a
+    out = np.full(size, math.nan)
+    out[: min(size, a.size)] = a[:size]
+    return out
 
 
 @dataclass
@@ -244,6 +283,16 @@ class FlightRunner:
         self.engaged = False  # armed and in OFFBOARD/GUIDED_NOGPS at some point
         self._last_tick_us: int | None = None
         self.tick_period_us: int | None = None  # lockstep: the SITL's period T, seen in the tick stamps
+        self.state_source: Literal["odometry", "split"] = "split"
+        self._switched_off: list[int] = []  # streams switched off by _request_streams, restored at the end
+        self._last_sp_msg = None  # lockstep: the answer to the last tick, re-sent if it may have been lost
+        self.resends = 0
+        self._ref_next: tuple[float, Any] | None = None  # (t, trajectory sample) of the expected next tick
+        #: lockstep: wall time of the first and the last control tick, and their scenario times
+        self._control_wall: list[float] = []
+        self.gc_guard = GcGuard()
+        self.rt_priority = RealtimePriority(self.cfg.rt_priority)
+        self.phase_lock = PhaseLock(self.period_s)
 
     @property
     def phase(self) -> Phase:
@@ -299,13 +348,22 @@ class FlightRunner:
     async def _next_sample(self, clock: FixedRateClock | None):
         """Real time: the next deadline and the newest telemetry; lockstep: the next tick burst."""
         if clock is not None:
-            clock.record_jitter = self.phase == "control"  # the figure is the control loop's
+            control = self.phase == "control"
+            clock.record_jitter = control  # the figure is the control loop's
             await clock.tick()
-            return self.telemetry.sample()
+            sample = self.telemetry.sample()
+            tick = self.telemetry.last_tick
+            if tick is not None:
+                self.phase_lock.observe(tick.time_local, clock, free=not control)
+            return sample
         try:  # tick k: returned at once if it arrived while the loop was paused
-            return await self.telemetry.next_tick(timeout=self.cfg.safety.telemetry_timeout_s,
-                                                  after_ms=self._answered_ms)
+            return await self.telemetry.next_tick(timeout=LOCKSTEP_RESEND_S, after_ms=self._answered_ms)
         except TimeoutError:
+            # the answer to the last tick or the next tick burst was lost: the answer again. The SITL
+            # advances if it never got it, or (stale stamp) repeats its burst if the burst was lost
+            if self._last_sp_msg is not None and not self._closing:
+                self.conn.send(self._last_sp_msg)
+                self.resends += 1
             return None
 
     def _on_message(self, msg) -> None:
@@ -327,6 +385,7 @@ class FlightRunner:
             self.request_stop(Trigger("nonfinite", str(exc), self.cfg.safety.on_nonfinite), EXIT_FAILSAFE)
             return False
         self.conn.send(msg)
+        self._last_sp_msg = msg
         self.ticks += 1
         self.last_sp = sp
         return True
@@ -335,9 +394,11 @@ class FlightRunner:
         target = self.session.target
         ms, _ = self._stamp(sample)
         x, y, z = (float(v) for v in self.takeoff_target)
-        self.conn.send(self.conn.mav.set_position_target_local_ned_encode(
+        msg = self.conn.mav.set_position_target_local_ned_encode(
             ms, target.system, target.component, mavlink.MAV_FRAME_LOCAL_NED, POSITION_ONLY_MASK,
-            x, y, z, 0, 0, 0, 0, 0, 0, self.heading_rad, 0))
+            x, y, z, 0, 0, 0, 0, 0, 0, self.heading_rad, 0)
+        self.conn.send(msg)
+        self._last_sp_msg = msg
         self.ticks += 1
 
     def _scenario_time(self, sample, k: int | None) -> float:
@@ -364,7 +425,8 @@ class FlightRunner:
             return
         x = position_in_scenario(x_local, self.req.scenario)
         assert self.controller is not None
-        ref = self.trajectory.sample(t)
+        nxt = self._ref_next
+        ref = nxt[1] if nxt is not None and nxt[0] == t else self.trajectory.sample(t)
         out = self.controller.step(t, x[: self.controller.plant.n], ref)
         trig = check_command(out.u, out.diagnostics, self.cfg.safety)
         if trig is not None:
@@ -384,12 +446,23 @@ class FlightRunner:
         loop_dt = now - self._last_control_wall if self._last_control_wall is not None else math.nan
         self._last_control_wall = now
         self.last_out = out
+        if not self._control_wall:
+            self._control_wall.append(now)
+        self._control_wall[1:] = (now,)  # no new list: a slice assignment reuses the one there
         assert self.recorder is not None
         self.recorder.append(t, x, ref.y_d, out, sp, {"loop_dt_ms": 1e3 * loop_dt,
                                                      "compute_ms": 1e3 * (now - woke_at),
                                                      "latency_ms": 1e3 * latency})
         if self.divergence is None:
             self.divergence = divergence(x)
+        # the reference is a pure function of t and the next tick's t is known: sample it now, after the
+        # setpoint has gone, instead of between telemetry in and setpoint out (about 70 us of the latency)
+        if self.req.lockstep:  # computed exactly as _scenario_time will compute it: a bit-identical t
+            t_next = (self._tick_usec(sample) + round(self.period_s * 1e6) - self.t0_usec) * 1e-6
+        else:
+            assert k is not None and self.k0 is not None
+            t_next = (k + 1 - self.k0) * self.period_s
+        self._ref_next = (t_next, self.trajectory.sample(t_next))
 
     async def _loop(self) -> None:
         clock = None if self.req.lockstep else FixedRateClock(self.period_s, self.stats)
@@ -436,6 +509,7 @@ class FlightRunner:
                     self.phase = "stream"  # keep streaming the safe setpoint until handed back
                     self._send(self.safe_sp, sample)
                 self.tick_event.set()
+                self.gc_guard.tick()
         except asyncio.CancelledError:
             raise
 
@@ -452,30 +526,55 @@ class FlightRunner:
                   int(sample.time_boot_ms), getattr(self.controller, "name", "?"))
 
     async def _watchdog(self) -> None:
-        """Telemetry timeout and link loss, checked every 10 ms of wall time."""
+        """Telemetry timeout and link loss, checked every 10 ms of wall time.
+
+        In lockstep the telemetry timeout counts simulated time (issue 10): a SITL starved of CPU only
+        runs slower, and time there moves only when the loop answers, so a wall-clock timeout would
+        fail safe on a healthy flight; a dead SITL is caught by ``lockstep_link_timeout_s`` of wall
+        time without any message instead."""
+        safety = self.cfg.safety
         while True:
             await asyncio.sleep(0.01)
             if self.phase not in ("control", "takeoff") or self.stop_reason is not None:
                 continue
-            trig = check_telemetry(self.source_ages(), self.cfg.safety)
+            if self.req.lockstep:
+                silent = self.link_silence_s()
+                trig = check_telemetry(self.source_ages(simulated=True), safety)
+                if trig is None and silent > safety.lockstep_link_timeout_s:
+                    trig = Trigger("telemetry", f"telemetry timeout: nothing from the autopilot for {silent:.3f} s "
+                                   f"of wall time in lockstep (limit {safety.lockstep_link_timeout_s:g} s)",
+                                   safety.on_telemetry_loss)
+            else:
+                trig = check_telemetry(self.source_ages(), safety)
             if trig is not None:  # link lost (exit 4) or not is decided by whether the hand-back gets through
                 self.request_stop(trig, EXIT_FAILSAFE)
 
-    def link_alive(self) -> bool:
-        """Any message from the autopilot in the last telemetry timeout."""
+    def link_silence_s(self) -> float:
+        """Wall seconds since the last message of the autopilot (telemetry or heartbeat)."""
         ages = self.telemetry.ages()
         newest = min((a.local_s for a in ages.values()), default=math.inf)
-        return min(newest, self.session.heartbeat_age()) <= self.cfg.safety.telemetry_timeout_s
+        return min(newest, self.session.heartbeat_age())
 
-    def source_ages(self) -> dict[str, float]:
-        """Age (local s) of the freshest position source and the freshest attitude source."""
+    def link_alive(self) -> bool:
+        """Any message from the autopilot in the last telemetry timeout (lockstep: link timeout)."""
+        limit = self.cfg.safety.lockstep_link_timeout_s if self.req.lockstep else \
+            self.cfg.safety.telemetry_timeout_s
+        return self.link_silence_s() <= limit
+
+    def source_ages(self, simulated: bool = False) -> dict[str, float]:
+        """Age of the freshest position source and the freshest attitude source: local s, or with
+        *simulated* vehicle s (against the newest vehicle time stamp received)."""
         ages = self.telemetry.ages()
         since_phase = asyncio.get_running_loop().time() - self.phase_since
         out = {}
         for label, names in (("position (LOCAL_POSITION_NED/ODOMETRY)", POSITION_SOURCES),
                              ("attitude (ATTITUDE/ATTITUDE_QUATERNION/ODOMETRY)", ATTITUDE_SOURCES)):
-            vals = [ages[n].local_s for n in names if n in ages]
-            out[label] = min([*vals, since_phase]) if vals else math.inf
+            if simulated:
+                vals = [ages[n].vehicle_s for n in names if n in ages]
+                out[label] = min(vals) if vals else math.inf
+            else:
+                vals = [ages[n].local_s for n in names if n in ages]
+                out[label] = min([*vals, since_phase]) if vals else math.inf
         return out
 
     # --- phases ---------------------------------------------------------------------------------
@@ -509,6 +608,60 @@ class FlightRunner:
             await task
         return None
 
+    async def _set_interval(self, msg_id: int, hz: float, warn: bool = True) -> bool:
+        """SET_MESSAGE_INTERVAL; True if accepted (a refusal or a missing ACK is noted when *warn*)."""
+        try:
+            res = await self.session.set_message_interval(msg_id, hz)
+        except TimeoutError:
+            if warn:
+                self.note(logging.WARNING, "SET_MESSAGE_INTERVAL %d: no ACK", msg_id)
+            return False
+        if res != mavlink.MAV_RESULT_ACCEPTED and warn:
+            self.note(logging.WARNING, "SET_MESSAGE_INTERVAL %d at %g Hz: %s", msg_id, hz,
+                      handshake.result_name(res))
+        return res == mavlink.MAV_RESULT_ACCEPTED
+
+    async def _request_streams(self) -> None:
+        """Ask for the state at ``telemetry_hz`` in as few messages per tick as the autopilot allows.
+
+        ODOMETRY carries position, attitude, velocity and rates in one message: one frame to decode per
+        tick instead of two (real time) or four (the lockstep tick burst, which leaves out what the client
+        switched off, docs/lockstep.md). ArduPilot streams no ODOMETRY: LOCAL_POSITION_NED + ATTITUDE."""
+        cfg = self.cfg
+        source = cfg.telemetry_source
+        if source == "auto":
+            source = "odometry" if self.flavour == "px4" else "split"
+        self.state_source = "split"
+        if source == "odometry":
+            if await self._set_interval(mavlink.MAVLINK_MSG_ID_ODOMETRY, cfg.telemetry_hz,
+                                        warn=cfg.telemetry_source == "odometry"):
+                self.state_source = "odometry"
+                for msg_id in (mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, mavlink.MAVLINK_MSG_ID_ATTITUDE,
+                               mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION):
+                    if await self._set_interval(msg_id, -1.0, warn=False):
+                        self._switched_off.append(msg_id)
+            else:
+                self.note(logging.INFO, "ODOMETRY at %g Hz not accepted: state from LOCAL_POSITION_NED + "
+                          "ATTITUDE", cfg.telemetry_hz)
+        if self.state_source == "split":
+            for msg_id in (mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, mavlink.MAVLINK_MSG_ID_ATTITUDE):
+                await self._set_interval(msg_id, cfg.telemetry_hz)
+        await self._set_interval(mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 5.0)
+        log.info("state from %s at %g Hz", "ODOMETRY" if self.state_source == "odometry"
+                 else "LOCAL_POSITION_NED + ATTITUDE", cfg.telemetry_hz)
+
+    def _restore_streams(self) -> None:
+        """Give the streams switched off for the flight their default interval back (fire and forget:
+        the autopilot keeps intervals until reboot, and a ground station on this link may want them)."""
+        target = self.session.target
+        if target is None or self.conn.closed:
+            return
+        for msg_id in self._switched_off:
+            self.conn.send(self.conn.mav.command_long_encode(
+                target.system, target.component, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0, msg_id, 0,
+                0, 0, 0, 0, 0))
+        self._switched_off.clear()
+
     async def prepare(self) -> None:
         """Discover the autopilot, ask for the telemetry streams, wait for a complete state."""
         cfg = self.cfg
@@ -529,16 +682,7 @@ class FlightRunner:
                               "--output rates (SET_ATTITUDE_TARGET in GUIDED_NOGPS)")
         self.note(logging.INFO, "autopilot %d/%d (%s) on %s", info.system, info.component, self.flavour,
                   self.req.url)
-        for msg_id, hz in ((mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, cfg.telemetry_hz),
-                           (mavlink.MAVLINK_MSG_ID_ATTITUDE, cfg.telemetry_hz),
-                           (mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 5.0)):
-            try:
-                res = await self.session.set_message_interval(msg_id, hz)
-                if res != mavlink.MAV_RESULT_ACCEPTED:
-                    self.note(logging.WARNING, "SET_MESSAGE_INTERVAL %d at %g Hz: %s", msg_id, hz,
-                              handshake.result_name(res))
-            except TimeoutError:
-                self.note(logging.WARNING, "SET_MESSAGE_INTERVAL %d: no ACK", msg_id)
+        await self._request_streams()
         deadline = asyncio.get_running_loop().time() + cfg.connect_timeout_s
         while self.telemetry.sample() is None or self.telemetry.x_p is None:
             if asyncio.get_running_loop().time() > deadline:
@@ -669,6 +813,11 @@ class FlightRunner:
         timing = self.stats.summary_ms()
         if self.req.lockstep:  # no wall-clock deadlines in lockstep: the figure is the compute time
             timing["loop_jitter_p99_ms"] = timing["compute_p99_ms"]
+            timing["lockstep_resends"] = float(self.resends)
+        # simulated seconds flown under control per wall second (lockstep: the speed-up; real time: ~1)
+        if len(self._control_wall) == 2 and self._control_wall[1] > self._control_wall[0] and self.recorder:
+            timing["realtime_factor"] = (self.recorder.t[-1] - self.recorder.t[0]) / \
+                (self._control_wall[1] - self._control_wall[0])
         lat = self.session.latency
         # a stop by the pilot (dashboard key) or by SIGINT/SIGTERM is not a failsafe: it is kept in
         # ``stopped_by``, so ``--json`` and ``report`` (exit 1 = failsafe) agree with exit 0 / 130 / 143
@@ -703,6 +852,12 @@ class FlightRunner:
         code, message = EXIT_OK, "flight completed"
         try:
             await self._until_stop(self.prepare())  # Ctrl-C while connecting is honoured at once
+            self.gc_guard.start()  # start-up is over: nothing of it for the collector to walk in flight
+            why = self.rt_priority.acquire()  # after start-up: compiling under SCHED_FIFO would starve others
+            if why:
+                self.note(logging.WARNING, "%s: ordinary scheduling", why)
+            elif self.cfg.rt_priority:
+                self.note(logging.INFO, "flight loop SCHED_FIFO priority %d", self.cfg.rt_priority)
             if not self.stop_event.is_set():
                 await self.engage()
             if not self.stop_event.is_set():
@@ -743,6 +898,9 @@ class FlightRunner:
             if self._loop_error is not None and code == EXIT_OK:
                 code, message = EXIT_ERROR, f"control loop failed: {self._loop_error!r}"
             self._closing = True
+            self.gc_guard.stop()
+            self.rt_priority.release()
+            self._restore_streams()
             for task in (loop_task, watchdog):
                 task.cancel()
             done, pending = await asyncio.wait({loop_task, watchdog}, timeout=2.0)

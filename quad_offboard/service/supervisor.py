@@ -31,6 +31,12 @@ class SafetyConfig:
     """Limits and reactions of the supervisor (``safety:`` in ``config/fly/*.yaml``)."""
 
     telemetry_timeout_s: float = 0.3
+    #: Lockstep only: the telemetry timeout above counts simulated time there (a SITL that is slow to
+    #: answer is slow, not lost); the link counts as lost after this much *wall* time without any message
+    #: at all from the autopilot. The loop re-sends its answer every 50 ms while it waits and the SITL
+    #: answers that with the tick burst again, so a live SITL is never silent this long; a killed one is
+    #: detected within it.
+    lockstep_link_timeout_s: float = 0.4
     #: Half-widths (north, east) of the geofence box about the scenario origin, m.
     geofence_half_extent_m: tuple[float, float] = (10.0, 10.0)
     #: Altitude window above home, m (the minimum applies only once the scenario is being flown).
@@ -48,6 +54,8 @@ class SafetyConfig:
     def __post_init__(self) -> None:
         if self.telemetry_timeout_s <= 0:
             raise ValueError(f"telemetry_timeout_s must be positive, got {self.telemetry_timeout_s}")
+        if self.lockstep_link_timeout_s <= 0:
+            raise ValueError(f"lockstep_link_timeout_s must be positive, got {self.lockstep_link_timeout_s}")
         if min(self.geofence_half_extent_m) <= 0:
             raise ValueError(f"geofence_half_extent_m must be positive, got {self.geofence_half_extent_m}")
         if not self.altitude_min_m < self.altitude_max_m:
