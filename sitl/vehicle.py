@@ -35,7 +35,6 @@ from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from quad_offboard.config import ConfigError, build_dataclass
 from quad_offboard.scenario import Disturbance, Event, TruthSpec, disturbance_at
@@ -167,9 +166,18 @@ class Measurement:
 
 
 def euler_to_quaternion(euler: np.ndarray) -> np.ndarray:
-    """(roll, pitch, yaw) ZYX -> quaternion (w, x, y, z) of R of eq. 1."""
-    R = rotation_matrix(euler[0], euler[1], euler[2])
-    return Rotation.from_matrix(R, assume_valid=True).as_quat(scalar_first=True)
+    """(roll, pitch, yaw) ZYX -> quaternion (w, x, y, z) of R of eq. 1, w >= 0.
+
+    Closed form (half angles) rather than scipy's Rotation: it runs for every telemetry sample, where
+    scipy's object construction cost ~75 us against ~2 us; tests check it against scipy.
+    """
+    hr, hp, hy = 0.5 * float(euler[0]), 0.5 * float(euler[1]), 0.5 * float(euler[2])
+    cr, sr = math.cos(hr), math.sin(hr)
+    cp, sp = math.cos(hp), math.sin(hp)
+    cy, sy = math.cos(hy), math.sin(hy)
+    q = np.array([cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy,
+                  cr * cp * sy - sr * sp * cy])
+    return -q if q[0] < 0.0 else q
 
 
 class TruthVehicle:

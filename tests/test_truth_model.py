@@ -256,3 +256,20 @@ def test_a_nan_command_propagates_as_with_the_readable_map():
     st = TruthStepper(P)
     u = np.array([np.nan, 0.0, 0.0, 0.0])
     assert np.all(np.isnan(st.motor_command(u))) and np.all(np.isnan(inverse_motor_map(u, P)))
+
+
+def test_telemetry_quaternion_equals_scipy():
+    """The closed-form Euler -> quaternion of the SITL's telemetry is scipy's, up to the sign of q."""
+    from scipy.spatial.transform import Rotation
+
+    from quad_offboard.vehicle import rotation_matrix
+    from sitl.vehicle import euler_to_quaternion
+
+    rng = np.random.default_rng(0)
+    for _ in range(500):
+        e = np.array([rng.uniform(-3.1, 3.1), rng.uniform(-1.5, 1.5), rng.uniform(-3.1, 3.1)])
+        q = euler_to_quaternion(e)
+        ref = Rotation.from_matrix(rotation_matrix(*e)).as_quat(scalar_first=True)
+        ref = -ref if ref[0] < 0 else ref
+        np.testing.assert_allclose(q, ref, atol=1e-12)
+        assert q[0] >= 0

@@ -9,7 +9,6 @@ import sys
 from pathlib import Path
 
 from quad_offboard.logs.controller_log import LogFormatError, read_controller_log
-from quad_offboard.plotting import plot_records
 
 HELP = "paper-style figures (cf. Fig. 2 / Fig. 3) of controller logs"
 
@@ -40,5 +39,8 @@ def run(args: argparse.Namespace) -> int:
         print("quad-offboard plot: note: the logs come from different scenarios "
               f"{sorted(map(str, scenarios))}", file=sys.stderr)
     out = Path(args.out) if args.out else Path(args.logs[0]).with_suffix(".png")
+    # matplotlib is imported here, not with the module: every command (fly too) loads this module for the CLI
+    from quad_offboard.plotting import plot_records
+
     print(f"plot: {plot_records(records, out, args.kind)}")
     return 0

@@ -29,7 +29,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import linalg, signal
 
 from quad_offboard.config import ConfigError
 
@@ -139,6 +138,8 @@ def discretise_shaping_filter(num: np.ndarray, den: np.ndarray, dt: float
     Returns (Ad, Qd, C, P): Ad = expm(A dt) (``scipy.signal.cont2discrete``), Qd the covariance of the
     integrated noise over one step (Van Loan), C the output row and P the stationary state covariance.
     """
+    from scipy import linalg, signal  # only when gusts are configured: the import costs ~0.5 s
+
     A, B, C, D = signal.tf2ss(num, den)
     if np.any(np.abs(D) > 0):
         raise ValueError("Dryden filters are strictly proper; got a direct feed-through term")
@@ -179,6 +180,8 @@ class DrydenWind:
         self._gust = np.zeros(3)
         self._x: np.ndarray | None = None
         if cfg.gusty:
+            from scipy import linalg
+
             # the three filters as one block-diagonal system (one product and one draw per step)
             parts = [discretise_shaping_filter(num, den, dt) for num, den in dryden_transfer_functions(cfg)]
             self._Ad = linalg.block_diag(*[p[0] for p in parts])
