@@ -147,3 +147,22 @@ def test_compiled_step_equals_specification_on_every_scenario(scenario, preset, 
     twin, rec = fly_twin(preset, plant_kind, scenario)
     n = assert_equal_until_divergence(twin, rec)
     assert n >= 100, (scenario, n)
+
+
+def test_simulate_warns_without_the_compiled_path():
+    env = dict(os.environ, QUAD_OFFBOARD_NO_JIT="1")
+    out = subprocess.run([sys.executable, "-m", "quad_offboard", "simulate", "elevation", "--duration", "1"], env=env,
+                         capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    assert "compiled path unavailable" in out.stderr and "QUAD_OFFBOARD_NO_JIT" in out.stderr
+
+
+def test_realtime_refusal_of_a_slow_controller():
+    from quad_offboard.control.speed import realtime_refusal
+
+    fast = build_controller("recommended", EST, compiled=True)
+    assert realtime_refusal(fast) is None
+    slow = build_controller("recommended", EST, compiled=False, rate_hz=5000.0)  # 0.2 ms period: too short
+    why = realtime_refusal(slow)
+    assert why is not None and "--allow-slow" in why and "period" in why
+    assert realtime_refusal(slow, allow_slow=True) is None

@@ -133,6 +133,11 @@ def run(args: argparse.Namespace) -> int:
     estimated = load_vehicle(args.vehicle or scenario.truth.vehicle)
     cfg = SimConfig(physics_hz=args.physics_hz, duration_s=args.duration)
     console = Console(stderr=args.json == "-")
+    from quad_offboard.control.speed import plain_path_warning
+
+    warning = plain_path_warning()
+    if warning:
+        print(f"quad-offboard simulate: warning: {warning}", file=sys.stderr, flush=True)
 
     rec = fly(scenario, args.controller, estimated, args.plant, args.rate, cfg, args.log)
     metrics = compute_metrics(rec)
