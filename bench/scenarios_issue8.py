@@ -31,7 +31,8 @@ from quad_offboard.sim import simulate
 from quad_offboard.vehicle import load_vehicle
 
 PRESETS = ("recommended", "fixed", "pid")
-OUT = Path(__file__).resolve().parent / "results" / "scenarios_issue8.json"
+ROOT = Path(__file__).resolve().parent.parent
+OUT = ROOT / "bench" / "results" / "scenarios_issue8.json"
 
 
 def fly(scenario: str, preset: str) -> dict:
@@ -85,7 +86,41 @@ def main(argv: list[str] | None = None) -> int:
             cells.append(f" | {(cell + (' DIV' if r['diverged'] else '')):>30s}")
         print(f"{scenario:22s}" + "".join(cells))
     print(f"\nwrote {args.out}")
+    table = markdown_table(rows, args.scenarios, args.presets)
+    for doc in (ROOT / "docs" / "controller.md", ROOT / "README.md"):
+        if replace_between_markers(doc, "beyond-table", table):
+            print(f"updated the table in {doc}")
     return 0
+
+
+def markdown_table(rows: list[dict], scenarios: list[str], presets: list[str]) -> str:
+    """RMS of the horizontal error over the last 4 s and altitude RMS, mm, per scenario and preset."""
+    by = {(r["scenario"], r["preset"]): r for r in rows}
+    lines = ["| scenario | " + " | ".join(f"{p} RMS / alt (mm)" for p in presets) + " |",
+             "|---|" + "---|" * len(presets)]
+    for sc in scenarios:
+        cells = []
+        for p in presets:
+            r = by[(sc, p)]
+            if r["rms_error_last4s_m"] is None:  # a step scenario: no path metric
+                cells.append(f"- / {_mm(r['altitude_rms_last4s_m'])}" + (" (diverged)" if r["diverged"] else ""))
+            else:
+                cells.append(f"{_mm(r['rms_error_last4s_m'])} / {_mm(r['altitude_rms_last4s_m'])}"
+                             + (" (diverged)" if r["diverged"] else ""))
+        lines.append(f"| {sc} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def replace_between_markers(path: Path, name: str, body: str) -> bool:
+    """Put *body* between ``<!-- name -->`` and ``<!-- /name -->`` in *path* (False if no markers)."""
+    text = path.read_text()
+    start, end = f"<!-- {name} -->", f"<!-- /{name} -->"
+    if start not in text or end not in text:
+        return False
+    a = text.index(start) + len(start)
+    b = text.index(end)
+    path.write_text(text[:a] + "\n" + body + "\n" + text[b:])
+    return True
 
 
 if __name__ == "__main__":

@@ -161,11 +161,12 @@ def bench_closed_loop(duration: float) -> dict[str, float]:
     for _ in range(3):
         rec = simulate(sc, build_controller("recommended", est), config=SimConfig(duration_s=duration))
         best = min(best, float(rec.summary.get("loop_wall_s", math.nan)))
-    plain_d = min(duration, 4.0)
-    ctrl = build_controller("recommended", est, compiled=False)
-    t0 = time.perf_counter()
-    simulate(sc, ctrl, config=SimConfig(duration_s=plain_d, compiled_loop=False))
-    plain = plain_d / (time.perf_counter() - t0)
+    # the plain path: numba off in a fresh process (readable controller, truth kernels as plain Python)
+    plain_d = min(duration, 2.0)
+    env = dict(os.environ, QUAD_OFFBOARD_NO_JIT="1")
+    p = subprocess.run([sys.executable, "-c", _PLAIN_PROBE.format(duration=plain_d)], env=env,
+                       capture_output=True, text=True, timeout=600)
+    plain = plain_d / float(p.stdout.strip().splitlines()[-1]) if p.returncode == 0 else math.nan
     return {"closed_loop_realtime_factor": duration / best, "closed_loop_plain_realtime_factor": plain,
             "closed_loop_speedup": duration / best / plain}
 
@@ -242,6 +243,20 @@ def bench_realtime(duration: float) -> dict[str, Any]:
             "realtime_rms_error_last4s_m": r["doc"].get("rms_error_last4s_m") if r["doc"] else None,
             "fly_peak_rss_mb": r["peak_rss_mb"], **({"realtime_stderr": r["stderr"]} if r["exit_code"] else {})}
 
+
+_PLAIN_PROBE = """
+import time
+from quad_offboard.control import build_controller
+from quad_offboard.scenario import load_scenario
+from quad_offboard.sim.closed_loop import SimConfig, simulate
+from quad_offboard.vehicle.params import load_vehicle
+est = load_vehicle("paper")
+sc = load_scenario("circle")
+ctrl = build_controller("recommended", est)
+t0 = time.perf_counter()
+simulate(sc, ctrl, config=SimConfig(duration_s={duration}))
+print(time.perf_counter() - t0)
+"""
 
 _COMPILE_PROBE = """
 import time
