@@ -8,7 +8,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-from quad_offboard.commands.fly import add_flight_arguments, build_request, execute
+from quad_offboard.commands.fly import add_flight_arguments, build_request, execute, realtime_check
 
 HELP = "start the bundled SITL as a child process and fly the paper's circle on it (the README's demo)"
 
@@ -33,6 +33,10 @@ def run(args: argparse.Namespace) -> int:
     log_dir = args.log or Path(tempfile.mkdtemp(prefix="quad-offboard-demo-"))
     args.log = log_dir
     req = build_request(args, "udpin://127.0.0.1:0")  # validates the scenario and config first
+    why = realtime_check(req, bool(args.allow_slow))
+    if why:
+        print(f"quad-offboard demo: refusing to fly in real time: {why}", file=sys.stderr, flush=True)
+        return 2
     print(f"quad-offboard demo: starting the bundled SITL ({'lockstep' if args.lockstep else 'real time'}, "
           f"scenario {req.scenario.name}); logs in {log_dir}", flush=True)
     try:

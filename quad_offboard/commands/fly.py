@@ -36,6 +36,9 @@ def add_flight_arguments(parser: argparse.ArgumentParser, scenario_default: str 
     parser.add_argument("--rt-priority", type=int, metavar="N",
                         help="run the flight loop SCHED_FIFO at priority N (1-99; needs root or CAP_SYS_NICE; "
                         "0 = ordinary scheduling, the default)")
+    parser.add_argument("--allow-slow", action="store_true",
+                        help="fly in real time even if the controller step is too slow for its rate "
+                             "(e.g. without numba); by default fly refuses and says why")
     parser.add_argument("--lockstep", action="store_true",
                         help="step once per telemetry tick of a lockstep SITL (docs/lockstep.md)")
     parser.add_argument("--duration", type=float, metavar="S",
@@ -120,6 +123,21 @@ def execute(req, json_path: str | None) -> int:
     return result.exit_code
 
 
+def realtime_check(req, allow_slow: bool) -> str | None:
+    """Why this flight must not start in real time (None if it may): the controller it would fly,
+    built and timed here (quad_offboard.control.speed). Lockstep flights wait for the controller."""
+    if req.lockstep:
+        return None
+    import math
+
+    from quad_offboard.control.speed import realtime_refusal
+    from quad_offboard.service.runner import build_flight_controller
+    from quad_offboard.vehicle.params import load_vehicle
+
+    ctrl = build_flight_controller(req.cfg, load_vehicle(req.cfg.vehicle), math.radians(req.scenario.heading_deg))
+    return realtime_refusal(ctrl, allow_slow)
+
+
 def run(args: argparse.Namespace) -> int:
     from quad_offboard.link import LinkUrlError, parse_url
 
@@ -127,4 +145,9 @@ def run(args: argparse.Namespace) -> int:
         parse_url(args.connect)
     except LinkUrlError as exc:
         raise ConfigError(f"--connect: {exc}") from exc
-    return execute(build_request(args, args.connect), args.json)
+    req = build_request(args, args.connect)
+    why = realtime_check(req, bool(getattr(args, "allow_slow", False)))
+    if why:
+        print(f"quad-offboard fly: refusing to fly in real time: {why}", file=sys.stderr, flush=True)
+        return 2
+    return execute(req, args.json)
