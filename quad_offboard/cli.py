@@ -15,11 +15,13 @@ from quad_offboard.config import ConfigError
 COMMANDS = ("design", "simulate", "fly", "demo", "plot", "report", "bench")
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """The whole command line, or with *only* the parser of that one command (its module alone is
+    imported: ``fly`` does not pay for ``design``'s scipy.signal, in start-up time and memory)."""
     parser = argparse.ArgumentParser(prog="quad-offboard", description=__doc__.splitlines()[0])
     parser.add_argument("--version", action="version", version=f"quad-offboard {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for name in COMMANDS:
+    for name in COMMANDS if only is None else (only,):
         try:
             mod = importlib.import_module(f"quad_offboard.commands.{name}")
         except ModuleNotFoundError as exc:
@@ -33,7 +35,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    parser = build_parser(argv[0] if argv and argv[0] in COMMANDS else None)
     args = parser.parse_args(argv)
     if not getattr(args, "_run", None):
         parser.print_help()

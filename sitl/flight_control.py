@@ -387,8 +387,8 @@ class FlightController:
 
     def _set_target(self, q: np.ndarray, rates: np.ndarray, thrust: float) -> None:
         q = _att.canonical(np.asarray(q, dtype=np.float64))
-        self.last_attitude_target = AttitudeTarget(tuple(float(v) for v in q),
-                                                   tuple(float(v) for v in rates), float(thrust))
+        r = rates.tolist() if type(rates) is np.ndarray else [float(v) for v in rates]
+        self.last_attitude_target = AttitudeTarget(tuple(q.tolist()), tuple(r), float(thrust))
         self.last_rate_setpoint = np.asarray(rates, dtype=float)
 
     # --- position and velocity (mc_pos_control) ----------------------------------------------------------

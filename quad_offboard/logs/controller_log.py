@@ -82,15 +82,16 @@ def _columns(input_names: Sequence[str], diagnostic_keys: Sequence[str]) -> list
     return cols
 
 
-def _fixed(arr: Any, n: int) -> list[float]:
-    """Exactly *n* floats from *arr* (truncated, or padded with NaN), so every row has every column."""
-    v = np.asarray(arr, float).ravel()[:n]
-    return list(v) + [math.nan] * (n - v.size)
-
-
-def _fmt(v: float) -> str:
-    v = float(v)
-    return "" if math.isnan(v) else f"{v:.10g}"
+def _put(row: np.ndarray, i: int, arr: Any, n: int) -> None:
+    """``row[i:i + n]`` = exactly *n* floats of *arr* (truncated, or padded with NaN), so every
+    row has every column."""
+    v = arr if type(arr) is np.ndarray and arr.ndim == 1 else np.asarray(arr, float).ravel()
+    if v.size == n:
+        row[i:i + n] = v
+    else:
+        m = min(n, v.size)
+        row[i:i + m] = v[:m]
+        row[i + m:i + n] = math.nan
 
 
 class ControllerLogWriter:
@@ -119,6 +120,8 @@ class ControllerLogWriter:
         self.rows = 0
         self._header_written = False
         self._closed = False
+        self._template = ""          # one '%.10g' per column, set with the header
+        self._row: np.ndarray | None = None  # the row being formatted (preallocated, one per writer)
         self._fh.write(MAGIC + "\n")
         self._fh.write("# meta " + json.dumps(self.meta, default=_json_default) + "\n")
         self._fh.flush()
@@ -127,7 +130,12 @@ class ControllerLogWriter:
         if self.diagnostic_keys is None:
             self.diagnostic_keys = tuple(sorted(k for k, v in out.diagnostics.items() if np.isscalar(v)))
         self.meta["diagnostic_keys"] = list(self.diagnostic_keys)
-        self._fh.write(",".join(_columns(self.input_names, self.diagnostic_keys)) + "\n")
+        cols = _columns(self.input_names, self.diagnostic_keys)
+        self._fh.write(",".join(cols) + "\n")
+        # one %-format of a precomputed template per row (not one format call per value): '%.10g' is
+        # exactly f'{v:.10g}', and the NaN fields ('nan') are emptied afterwards
+        self._template = ",".join(["%.10g"] * len(cols)) + "\n"
+        self._row = np.empty(len(cols))
         self._header_written = True
 
     def write_tick(self, t: float, x_p: np.ndarray, y_d: np.ndarray, out: ControlOutput,
@@ -138,12 +146,25 @@ class ControllerLogWriter:
         if not self._header_written:
             self._write_header(out)
         timing = timing or {}
-        vals: list[float] = [t, *_fixed(x_p, len(STATE_NAMES))]  # a 9-state x_p leaves the rates NaN
+        row = self._row
+        assert row is not None
+        row[0] = t
+        _put(row, 1, x_p, len(STATE_NAMES))  # a 9-state x_p leaves the rates NaN
+        i = 1 + len(STATE_NAMES)
         for arr in (out.y, out.y_m, y_d, out.e, out.r, out.u):
-            vals += _fixed(arr, 4)
-        vals += [float(out.diagnostics.get(k, math.nan)) for k in self.diagnostic_keys or ()]
-        vals += [float(timing.get(k, math.nan)) for k in TIMING_FIELDS]
-        self._fh.write(",".join(map(_fmt, vals)) + "\n")
+            _put(row, i, arr, 4)
+            i += 4
+        diag = out.diagnostics
+        for k in self.diagnostic_keys or ():
+            row[i] = diag.get(k, math.nan)
+            i += 1
+        for k in TIMING_FIELDS:
+            row[i] = timing.get(k, math.nan)
+            i += 1
+        line = self._template % tuple(row.tolist())
+        if "n" in line:  # 'nan' (digits, '.', '-', '+', 'e' and 'inf' hold no other 'n'): an empty field
+            line = ",".join("" if f == "nan" else f for f in line[:-1].split(",")) + "\n"
+        self._fh.write(line)
         self.rows += 1
         if self.rows % self.flush_every == 0:
             self._fh.flush()

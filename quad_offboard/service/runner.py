@@ -134,13 +134,13 @@ class TickRecorder:
                timing: dict[str, float]) -> None:
         n = len(self.t)
         self.t.append(t)
-        self._x.extend(_padded(x, 12))
+        self._x.extend(_floats(x, 12))
         cols = self._cols
-        cols["y_d"].extend(_padded(y_d, 4))
-        cols["y_m"].extend(_padded(out.y_m, 4))
-        cols["e"].extend(_padded(out.e, 4))
-        cols["r"].extend(_padded(out.r, 4))
-        cols["u"].extend(_padded(out.u, 4))
+        cols["y_d"].extend(_floats(y_d, 4))
+        cols["y_m"].extend(_floats(out.y_m, 4))
+        cols["e"].extend(_floats(out.e, 4))
+        cols["r"].extend(_floats(out.r, 4))
+        cols["u"].extend(_floats(out.u, 4))
         for k, v in out.diagnostics.items():
             if not np.isscalar(v):
                 continue
@@ -153,7 +153,8 @@ class TickRecorder:
                 col.append(math.nan)
         for k, col in self.timing.items():
             col.append(float(timing.get(k, math.nan)))
-        self.saturated.append(sum(1 << i for i, s in enumerate(sp.saturated) if s))
+        s0, s1, s2, s3 = sp.saturated
+        self.saturated.append((1 if s0 else 0) | (2 if s1 else 0) | (4 if s2 else 0) | (8 if s3 else 0))
         if self.writer is not None:
             self.writer.write_tick(t, x, y_d, out, timing)
 
@@ -188,6 +189,13 @@ class TickRecorder:
         if self.writer is not None:
             self.writer.close(summary)
             self.writer = None
+
+
+def _floats(v, size: int) -> list[float]:
+    """*v* as a list of *size* floats (an array of that size as it is: no copy through numpy scalars)."""
+    if type(v) is np.ndarray and v.size == size:
+        return v.ravel().tolist()
+    return _padded(v, size).tolist()
 
 
 def _padded(v, size: int) -> np.ndarray:

@@ -12,13 +12,15 @@ both ends, so r is continuous); ``circle`` and ``figure8`` are harmonic paths; `
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 import numpy as np
-from scipy.interpolate import BPoly, PchipInterpolator
 
 from quad_offboard.config import ConfigError
 from quad_offboard.trajectories.base import N_DERIVS, Trajectory, constant_derivatives, harmonic_derivatives
+
+if TYPE_CHECKING:  # scipy.interpolate is imported by the waypoints type alone, when it is built
+    from scipy.interpolate import BPoly
 
 Vec3 = tuple[float, float, float]
 
@@ -200,6 +202,23 @@ class _Harmonic(Trajectory):
 
     def __init__(self, axes: list[tuple[float, float, float, float]], psi: float) -> None:
         self.axes, self.psi = axes, psi
+        # :meth:`derivatives` in one pass over the three axes, rows already in the output order z, y, x:
+        # the same floating-point operations as harmonic_derivatives per axis, so the same numbers
+        k = np.arange(N_DERIVS)
+        rows = axes[::-1]
+        self._amp = np.array([a * w**k for (_, a, w, _) in rows])  # amplitude omega^k
+        self._omega = np.array([[w] for (_, _, w, _) in rows], float)
+        self._phase = np.array([[ph] for (_, _, _, ph) in rows], float)
+        self._quarter = k * np.pi / 2
+        self._centre = np.array([c for (c, _, _, _) in rows], float)
+        self._heading = constant_derivatives(psi)
+
+    def derivatives(self, t: float) -> np.ndarray:
+        out = np.empty((4, N_DERIVS))
+        out[:3] = self._amp * np.cos(self._omega * float(t) + self._phase + self._quarter)
+        out[:3, 0] += self._centre
+        out[3] = self._heading
+        return out
 
     def position_derivatives(self, t: float) -> np.ndarray:
         out = np.vstack([harmonic_derivatives(a, w, ph, t) for (_, a, w, ph) in self.axes])
@@ -257,6 +276,8 @@ class WaypointsReference:
         return self.start_s + np.concatenate([[0.0], np.cumsum(seg)])
 
     def build(self, default_heading_deg: float = 0.0) -> Trajectory:
+        from scipy.interpolate import BPoly, PchipInterpolator
+
         pts = np.asarray(self.points, float).copy()
         pts[:, 3] = np.unwrap(np.radians(pts[:, 3]))
         t = self.knot_times()
