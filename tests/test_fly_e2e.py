@@ -298,12 +298,12 @@ def test_real_time_flight_keeps_its_deadline_grid(sitl_factory, tmp_path):
 def test_adaptation_bound_alarm_holds_when_configured(sitl_factory, tmp_path):
     """||Theta - Theta_0|| above ``theta_dev_max`` is an adaptation alarm; here configured to hold."""
     cfg = tmp_path / "alarm.yaml"
-    cfg.write_text("safety:\n  theta_dev_max: 0.05\n  on_adaptation_alarm: hold\n")
+    cfg.write_text("safety:\n  theta_dev_max: 0.005\n  on_adaptation_alarm: hold\n")
     sitl = sitl_factory("circle")
     proc, doc = run_fly(sitl, "circle", tmp_path, "--config", str(cfg))
     assert proc.returncode == 3, proc.stderr[-2000:]
-    assert doc["failsafe_kind"] == "adaptation" and "above 0.05" in doc["failsafe"]
+    assert doc["failsafe_kind"] == "adaptation" and "above 0.005" in doc["failsafe"]
     assert doc["hand_back_confirmed"] is True and doc["ticks"] < 1000
     rec = read_controller_log(tmp_path / "log" / "controller_log.csv")
     # the tick whose parameters crossed the bound was not sent: every flown tick is within it
-    assert 0 < rec.diagnostics["theta_dev_norm"].max() <= 0.05
+    assert 0 < rec.diagnostics["theta_dev_norm"].max() <= 0.005
