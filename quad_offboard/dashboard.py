@@ -260,7 +260,14 @@ class KeyReader:
 
 class Dashboard:
     """``async with Dashboard(get_snapshot, refresh_hz=10, on_key=...)``: a rich ``Live`` redrawn at
-    ``refresh_hz`` by an asyncio task, and keys l/h/q passed to ``on_key`` (sync or async)."""
+    ``refresh_hz``, and keys l/h/q passed to ``on_key`` (sync or async).
+
+    The snapshot is taken on the event loop (``get_snapshot`` reads the flight's state, which only the
+    loop may touch), the drawing is done by rich's own refresh thread from the last snapshot. Drawing a
+    frame takes 2-5 ms of pure Python, more than a 250 Hz period: on the loop it delayed one tick in every
+    25 (loop jitter p99 = the frame time); in the thread it yields the GIL to the waking control loop
+    after the interpreter's switch interval (0.5 ms during a flight, docs/fly.md).
+    """
 
     def __init__(self, get_snapshot: Callable[[], DashboardSnapshot], refresh_hz: float = 10.0,
                  on_key: Callable[[str], object] | None = None, console: Console | None = None) -> None:
@@ -272,29 +279,35 @@ class Dashboard:
         self.keys = KeyReader(on_key) if on_key is not None else None
         self._live: Live | None = None
         self._task: asyncio.Task | None = None
+        self._latest: RenderableType = Text("")
         self.frames = 0
 
-    def _render(self) -> RenderableType:
+    def _snapshot(self) -> RenderableType:
         try:
             return render_dashboard(self.get_snapshot())
         except Exception as exc:  # a bad snapshot must not kill the flight
             log.exception("dashboard snapshot failed")
             return Text(f"dashboard: snapshot failed: {exc}", style="red")
 
+    def _render(self) -> RenderableType:
+        # called by rich's refresh thread: the renderable was built on the loop, the thread lays it out
+        self.frames += 1
+        return self._latest
+
     async def _run(self) -> None:
         loop = asyncio.get_running_loop()
         period = 1.0 / self.refresh_hz
         next_t = loop.time()
         while True:
-            assert self._live is not None
-            self._live.update(self._render(), refresh=True)
-            self.frames += 1
+            # building the renderable tree is cheap; laying it out and writing it is the thread's
+            self._latest = self._snapshot()
             next_t += period
             await asyncio.sleep(max(0.0, next_t - loop.time()))
 
     async def __aenter__(self) -> Dashboard:
-        self._live = Live(self._render(), console=self.console, auto_refresh=False,
-                          redirect_stdout=True, redirect_stderr=True)
+        self._latest = self._snapshot()
+        self._live = Live(console=self.console, auto_refresh=True, refresh_per_second=self.refresh_hz,
+                          get_renderable=self._render, redirect_stdout=True, redirect_stderr=True)
         self._live.start(refresh=True)
         if self.keys is not None:
             self.keys.start()
@@ -309,5 +322,6 @@ class Dashboard:
         if self.keys is not None:
             self.keys.stop()
         if self._live is not None:
-            self._live.update(self._render(), refresh=True)
+            self._latest = self._snapshot()
+            self._live.refresh()
             self._live.stop()
