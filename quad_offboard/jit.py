@@ -52,6 +52,12 @@ def _default_cache_dir() -> str:
     return os.path.join(base, "quad-offboard", "numba", _kernel_sources_digest())
 
 
+# numba's default parallel backend on Linux is GNU OpenMP, which kills any process that forks after using
+# it ("fork() called from a process already using GNU OpenMP"): a batch run followed by a process pool or
+# a Dask local cluster. The workqueue layer is fork-safe (not thread-safe: one batch call at a time per
+# process, which is how the batch runner is used).
+os.environ.setdefault("NUMBA_THREADING_LAYER", "workqueue")
+
 if "NUMBA_CACHE_DIR" not in os.environ:
     # before numba is imported: numba reads it once (a user's own NUMBA_CACHE_DIR is respected)
     os.environ["NUMBA_CACHE_DIR"] = _default_cache_dir()
