@@ -3,7 +3,6 @@
 
 from __future__ import annotations
 
-import asyncio
 import logging
 import math
 import sys
@@ -69,47 +68,13 @@ def snapshot(runner: FlightRunner):
     return DashboardSnapshot(**{k: v for k, v in values.items() if k in fields})
 
 
-def _threaded_dashboard_class():
-    """The link engineer's :class:`Dashboard`, drawing each frame in a worker thread.
-
-    Rendering the 80x24 layout costs about 20 ms of pure Python; done in the event loop it would hold
-    up the 250 Hz control loop five ticks at a time. The snapshot is still taken in the loop (a
-    consistent view); only rendering and terminal output move to the thread, and the interpreter's
-    switch interval is lowered to 1 ms so the loop gets the GIL back promptly.
-    """
-    from quad_offboard.dashboard import Dashboard, render_dashboard
-
-    class ThreadedDashboard(Dashboard):
-        def _draw(self, snap) -> None:
-            try:
-                frame = render_dashboard(snap)
-            except Exception as exc:  # a bad snapshot must not kill the flight
-                from rich.text import Text
-                frame = Text(f"dashboard: render failed: {exc}", style="red")
-            self._live.update(frame, refresh=True)
-
-        async def _run(self) -> None:
-            loop = asyncio.get_running_loop()
-            period = 1.0 / self.refresh_hz
-            next_t = loop.time()
-            while True:
-                try:
-                    snap = self.get_snapshot()
-                except Exception as exc:
-                    snap = None
-                    log.exception("dashboard snapshot failed: %s", exc)
-                if snap is not None:
-                    await loop.run_in_executor(None, self._draw, snap)
-                    self.frames += 1
-                next_t += period
-                await asyncio.sleep(max(0.0, next_t - loop.time()))
-
-    return ThreadedDashboard
-
-
 async def open_dashboard(runner: FlightRunner):
     """Start the rich Live dashboard for *runner*; returns the entered context (caller exits it)."""
+    # the frames are laid out and written by rich's refresh thread (quad_offboard.dashboard.Dashboard);
+    # a short switch interval gives the GIL back to the waking control loop promptly
+    from quad_offboard.dashboard import Dashboard
+
     sys.setswitchinterval(0.001)
-    dash = _threaded_dashboard_class()(lambda: snapshot(runner), refresh_hz=10, on_key=runner.on_key)
+    dash = Dashboard(lambda: snapshot(runner), refresh_hz=10, on_key=runner.on_key)
     await dash.__aenter__()
     return dash
