@@ -540,6 +540,29 @@ def _drift_torque(dc: np.ndarray, x: np.ndarray, u: np.ndarray, frame: bool, out
 
 
 @njit(cache=True)
+def _foh_column(phi: np.ndarray, g0: np.ndarray, g1: np.ndarray, c: np.ndarray, d: float, w: np.ndarray,
+                v_prev: np.ndarray, k: int, v: float, started: bool, tmp: np.ndarray) -> float:
+    """Column *k* of a first-order-hold filter (VectorFilter.step): w_k <- Phi w_k + G0 v_prev + G1 (v - v_prev),
+    then the output c w_k + d v; the first sample after a reset only records the input."""
+    n = phi.shape[0]
+    if started:
+        vp = v_prev[k]
+        dv = v - vp
+        for a in range(n):
+            acc = 0.0
+            for b in range(n):
+                acc += phi[a, b] * w[b, k]
+            tmp[a] = acc + g0[a] * vp + g1[a] * dv
+        for a in range(n):
+            w[a, k] = tmp[a]
+    v_prev[k] = v
+    acc = 0.0
+    for a in range(n):
+        acc += c[a] * w[a, k]
+    return acc + d * v
+
+
+@njit(cache=True)
 def _adapt(cf: np.ndarray, ci: np.ndarray, st: np.ndarray, wk: np.ndarray, omega: np.ndarray, e: np.ndarray,
            started: bool, diag: np.ndarray) -> bool:
     """Eq. 35-44 over the last period and the robust modifications; returns whether a bound was hit."""
@@ -564,21 +587,7 @@ def _adapt(cf: np.ndarray, ci: np.ndarray, st: np.ndarray, wk: np.ndarray, omega
     p += nf
     # zeta = F[omega] (eq. 35), first-order hold
     for k in range(nom):
-        if started:
-            vp = vz[k]
-            dv = omega[k] - vp
-            for a in range(nf):
-                acc = 0.0
-                for b in range(nf):
-                    acc += fphi[a, b] * wz[b, k]
-                tmpv[a] = acc + fg0[a] * vp + fg1[a] * dv
-            for a in range(nf):
-                wz[a, k] = tmpv[a]
-        vz[k] = omega[k]
-        acc = 0.0
-        for a in range(nf):
-            acc += zc[a] * wz[a, k]
-        zeta[k] = acc + zd * omega[k]
+        zeta[k] = _foh_column(fphi, fg0, fg1, zc, zd, wz, vz, k, omega[k], started, tmpv)
     # phi = F[u] (eq. 39) of the input held over the last period (zero-order hold)
     phi = wk[p : p + m]
     p += m
@@ -618,21 +627,7 @@ def _adapt(cf: np.ndarray, ci: np.ndarray, st: np.ndarray, wk: np.ndarray, omega
     we = st[ci[S_WE] : ci[S_WE] + nf * m].reshape((nf, m))
     ve = st[ci[S_VE] : ci[S_VE] + m]
     for i in range(m):
-        if started:
-            vp = ve[i]
-            dv = e[i] - vp
-            for a in range(nf):
-                acc = 0.0
-                for b in range(nf):
-                    acc += fphi[a, b] * we[b, i]
-                tmpv[a] = acc + fg0[a] * vp + fg1[a] * dv
-            for a in range(nf):
-                we[a, i] = tmpv[a]
-        ve[i] = e[i]
-        acc = 0.0
-        for a in range(nf):
-            acc += ec[i, a] * we[a, i]
-        ebar[i] = acc + ed[i] * e[i]
+        ebar[i] = _foh_column(fphi, fg0, fg1, ec[i], ed[i], we, ve, i, e[i], started, tmpv)
     # epsilon = [0, lambda_i^T eta_i] + e_bar + Psi rho (eq. 36, 39); eta_i = e_bar[:i]
     eps = wk[p : p + m]
     p += m
