@@ -143,6 +143,10 @@ class Sitl:
         self.period_us = check_period(cfg.lockstep.period_s if self.lockstep else cfg.control_period_s,
                                       "lockstep.period_s" if self.lockstep else "control_period_s")
         self.fc = FlightController(estimated, cfg.gains(), rate_hz=1e6 / self.period_us)
+        # every kernel a control period can reach, compiled or loaded now, not at the first setpoint
+        from sitl.warmup import warm_up_kernels
+
+        self.warm_up_s = warm_up_kernels(estimated, physics, cfg.gains(), 1e6 / self.period_us, truth)
         common = dict(hover_throttle_truth=self.vehicle.params.hover_throttle,
                       rotor_min=estimated.rotor_speed_min, rotor_max=estimated.rotor_speed_max,
                       motor_tau_s=physics.motor_tau_s, thrust_max_n=estimated.thrust_max_n,

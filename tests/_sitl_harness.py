@@ -63,7 +63,7 @@ class SitlProcess:
     """``python -m sitl`` with its links on free ports; ``offboard_remote`` / ``gcs_remote`` are the
     ports the SITL sends to (where the test's clients listen)."""
 
-    def __init__(self, *args: str, gcs: bool = True, ready_timeout: float = 20.0) -> None:
+    def __init__(self, *args: str, gcs: bool = True, ready_timeout: float = 120.0) -> None:
         self.offboard_remote = free_udp_port()
         self.gcs_remote = free_udp_port() if gcs else None
         cmd = [sys.executable, "-m", "sitl", "--offboard-port", "0", "--offboard-remote",

@@ -92,7 +92,7 @@ def sitl_command(scenario: str | None, lockstep: bool, app_port: int, gcs_port: 
 
 
 def start_sitl(scenario: str | None = None, lockstep: bool = False, extra: Sequence[str] = (),
-               ready_timeout: float = 20.0, log_path: Path | None = None,
+               ready_timeout: float = 120.0, log_path: Path | None = None,
                app_port: int | None = None) -> SitlProcess:
     """Start the SITL on free ports and wait for its ready line (raise :class:`SitlStartError`)."""
     app = app_port or free_udp_port()
