@@ -8,8 +8,11 @@ cascade of :mod:`quad_offboard.control.pid`). Unknown keys raise :class:`~quad_o
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 from typing import Literal
+
+import numpy as np
 
 from quad_offboard.config import ConfigError, build_dataclass, load_yaml, resolve_config
 from quad_offboard.control.base import Controller
@@ -78,10 +81,6 @@ def build_controller(preset: str | Path, estimated: VehicleParams, *, plant_kind
         # that frame); the operating point keeps the scenario's heading as the origin of psi, so that a
         # vehicle flying at 45 deg does not carry a constant 0.79 rad in omega (it would enlarge m^2 of
         # eq. 41 and slow every channel's adaptation)
-        import dataclasses
-
-        import numpy as np
-
         plant = design_plant(estimated, plant_kind, 0.0)
         x_hat = np.array(plant.x_hat, dtype=float)
         x_hat[plant.state_names.index("psi")] = heading_rad

@@ -243,6 +243,18 @@ def pack_controller(spec: MRACController) -> tuple[np.ndarray, np.ndarray, int]:
 
 
 @njit(cache=True)
+def _matmul_into(a: np.ndarray, b: np.ndarray, out: np.ndarray) -> None:
+    """out = a @ b for small square matrices (explicit loops: no BLAS call, no allocation)."""
+    m = a.shape[0]
+    for r in range(m):
+        for c in range(m):
+            acc = 0.0
+            for q in range(m):
+                acc += a[r, q] * b[q, c]
+            out[r, c] = acc
+
+
+@njit(cache=True)
 def integral_of_decay(a: np.ndarray, h: float, w: np.ndarray, out: np.ndarray) -> None:
     """int_0^h expm(-A tau) d tau into *out* (m x m), the specification's scaling and squaring
     (:func:`quad_offboard.control.mrac.integral_of_decay`) with explicit loops; *w* is scratch of
@@ -271,12 +283,7 @@ def integral_of_decay(a: np.ndarray, h: float, w: np.ndarray, out: np.ndarray) -
             e[r, c] = v
             j[r, c] = v
     for k in range(1, DECAY_TERMS + 1):
-        for r in range(m):
-            for c in range(m):
-                acc = 0.0
-                for q in range(m):
-                    acc += term[r, q] * x[q, c]
-                tmp[r, c] = acc
+        _matmul_into(term, x, tmp)
         for r in range(m):
             for c in range(m):
                 t = tmp[r, c] / k
@@ -289,21 +296,11 @@ def integral_of_decay(a: np.ndarray, h: float, w: np.ndarray, out: np.ndarray) -
             out[r, c] = hs * j[r, c]
     for _ in range(s):
         # integral = integral + E @ integral; E = E @ E
-        for r in range(m):
-            for c in range(m):
-                acc = 0.0
-                for q in range(m):
-                    acc += e[r, q] * out[q, c]
-                tmp[r, c] = acc
+        _matmul_into(e, out, tmp)
         for r in range(m):
             for c in range(m):
                 out[r, c] += tmp[r, c]
-        for r in range(m):
-            for c in range(m):
-                acc = 0.0
-                for q in range(m):
-                    acc += e[r, q] * e[q, c]
-                tmp[r, c] = acc
+        _matmul_into(e, e, tmp)
         for r in range(m):
             for c in range(m):
                 e[r, c] = tmp[r, c]
