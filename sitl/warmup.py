@@ -37,6 +37,8 @@ def warm_up_kernels(estimated: VehicleParams, physics: SitlPhysicsConfig, gains:
     setpoints = [
         IdleSetpoint(),
         ActuatorSetpoint(controls=(0.01, -0.01, 0.0, 0.5)),
+        ActuatorSetpoint(controls=(0.0, 0.0, 0.0, 1.0)),  # lift-off from the ground
+        ActuatorSetpoint(controls=(0.0, 0.0, 0.0, 0.0)),  # and a touchdown
         RatesSetpoint(body_rates=(0.01, 0.0, 0.0), thrust=0.5),
         AttitudeSetpoint(q=(1.0, 0.0, 0.0, 0.0), thrust=0.5),
         AttitudeClimbSetpoint(q=(1.0, 0.0, 0.0, 0.0), climb_rate=0.0),
@@ -44,15 +46,16 @@ def warm_up_kernels(estimated: VehicleParams, physics: SitlPhysicsConfig, gains:
         PositionSetpoint(position=None, velocity=(0.1, 0.0, 0.0), yaw_rate=0.1),
         LandSetpoint(),
     ]
-    for airborne in (False, True):
+    # on the ground, airborne near it (the sub-step-wise path with ground contact and crash checks) and
+    # airborne higher up (one kernel call per period)
+    for z0 in (0.0, -0.2, -5.0):
         vehicle = TruthVehicle(estimated, truth or TruthSpec(), physics)
         x0 = np.zeros(12)
-        if airborne:
-            x0[2] = -5.0
+        x0[2] = z0
         vehicle.spawn(x0)
         fc = FlightController(estimated, gains, rate_hz=rate_hz)
         for sp in setpoints:
-            for _ in range(3):
+            for _ in range(5):
                 u = fc.update(dt, vehicle.measurement(), sp)
                 vehicle.step(dt, u)
     return time.perf_counter() - t0

@@ -546,7 +546,11 @@ class FlightRunner:
             if self.phase not in ("control", "takeoff") or self.stop_reason is not None:
                 continue
             if self.req.lockstep:
-                silent = self.link_silence_s()
+                # in lockstep the SITL only speaks when ticked: silence counts from when this phase
+                # started ticking, not across the app's own set-up before it (controller design, cache
+                # load), which would otherwise read as a dead SITL the moment the phase begins
+                since_phase = asyncio.get_running_loop().time() - self.phase_since
+                silent = min(self.link_silence_s(), since_phase)
                 trig = check_telemetry(self.source_ages(simulated=True), safety)
                 if trig is None and silent > safety.lockstep_link_timeout_s:
                     trig = Trigger("telemetry", f"telemetry timeout: nothing from the autopilot for {silent:.3f} s "
