@@ -18,6 +18,7 @@ target it levels and holds (Copter's behaviour), staying in the mode.
 
 from __future__ import annotations
 
+import logging
 import math
 from dataclasses import dataclass
 from typing import Literal
@@ -37,6 +38,8 @@ from sitl.setpoints import (
     SetpointError,
 )
 from sitl.vehicle import HomeConfig, Measurement
+
+log = logging.getLogger(__name__)
 
 M = mavlink
 ARM_FORCE_MAGIC = 21196
@@ -198,6 +201,8 @@ class Autopilot:
 
     def _enter(self, mode: ModeInfo, reason: str | None = None) -> None:
         if mode != self.mode:
+            log.info("mode %s -> %s at sim t=%.2f s%s", self.mode.name, mode.name, self.now,
+                     f" ({reason})" if reason else "")
             self.mode = mode
             self.heartbeat_due = True
             if reason:

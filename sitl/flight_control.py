@@ -35,7 +35,7 @@ import numpy as np
 
 from quad_offboard.config import ConfigError, build_dataclass
 from quad_offboard.control.px4 import attitude as _att
-from quad_offboard.control.px4.mixer import mix_kernel, net_rotor_speed_w2
+from quad_offboard.control.px4.mixer import gyro_net_rotor_speed, mix_kernel
 from quad_offboard.control.px4.rate_control import RateControlGains, RateController, body_rates_kernel
 from quad_offboard.vehicle import (
     VehicleParams,
@@ -111,6 +111,8 @@ class FlightControlGains:
     d_cutoff_hz: float = _RC.d_cutoff_hz
     #: cancel eq. 5's inertial and rotor-gyroscopic drift in the rate loop (False: PX4's law alone)
     rate_drift_compensation: bool = _RC.drift_compensation
+    #: rotor-speed lag (s) the gyroscopic part of that compensation assumes (the shared law's rotor_lag_s)
+    rate_rotor_lag_s: float = _RC.rotor_lag_s
     #: estimate the hover thrust in flight (MPC_USE_HTE) instead of trusting MPC_THR_HOVER alone
     use_hover_thrust_estimator: bool = True
     hte_noise: float = 0.0036       # HTE_HT_NOISE, hover-thrust random walk, 1/sqrt(s)
@@ -140,7 +142,8 @@ class FlightControlGains:
                                 d=(self.rate_d_rp, self.rate_d_rp, self.rate_d_yaw),
                                 ff=(self.rate_ff_rp, self.rate_ff_rp, self.rate_ff_yaw),
                                 int_lim=(self.rate_int_lim,) * 3, d_cutoff_hz=self.d_cutoff_hz,
-                                drift_compensation=self.rate_drift_compensation)
+                                drift_compensation=self.rate_drift_compensation,
+                                rotor_lag_s=self.rate_rotor_lag_s)
 
 
 def gains_from_dict(data: dict | None, where: str = "flight_control") -> FlightControlGains:
@@ -568,7 +571,8 @@ class FlightController:
         out = self._mix_out.copy()
         self._last_fz = float(out[0])
         self._mix_limited = limited
-        self._omega_r = net_rotor_speed_w2(self._w2)
+        self._omega_r = gyro_net_rotor_speed(self._omega_r, self._w2, limited, 1.0 / self.rate_hz,
+                                             self.rate_control.gains.rotor_lag_s)
         self.rate_control.mixer_limited(limited)
         return out
 

@@ -34,6 +34,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from quad_offboard.scenario import Scenario, TruthSpec
 from quad_offboard.vehicle.params import VehicleParams
 from sitl.autopilot import Autopilot
+from sitl.blackbox import BlackBox, Sample
 from sitl.config import SitlConfig, check_period
 from sitl.endpoint import Link, Peer
 from sitl.flight_control import FlightController
@@ -181,6 +182,8 @@ class Sitl:
         self.ls = LockstepState()
         self._snap: Snapshot | None = None
         self._prev_armed = False
+        self.blackbox = BlackBox(self.period_us / 1e6)
+        self._crash_logged = False
         self._reject_text_at = -math.inf
         self._status_id = 0
         self._wall_start = time.monotonic()
@@ -224,6 +227,22 @@ class Sitl:
     def _observe(self) -> None:
         v = self.vehicle
         self.autopilot.observe(self.time_s, v.measurement(), v.landed, v.crashed, v.crash_reason)
+        if v.crashed and not self._crash_logged:
+            self._crash_logged = True
+            log.warning("crash at sim t=%.2f s (%s); the last %d flight-recorder samples:\n  %s",
+                        self.time_s, v.crash_reason, len(self.blackbox.samples),
+                        "\n  ".join(self.blackbox.dump()))
+        elif not v.crashed:
+            self._crash_logged = False
+
+    def _record(self, sp: object, u: np.ndarray) -> None:
+        ap, m = self.autopilot, self.vehicle.measurement()
+        age = self.time_s - ap.setpoint_time if ap.setpoint_time is not None else math.inf
+        self.blackbox.record(Sample(
+            t=self.time_s, mode=ap.mode.name, setpoint=type(sp).__name__,
+            position=tuple(float(x) for x in m.position), velocity=tuple(float(x) for x in m.velocity),
+            euler_deg=tuple(math.degrees(float(x)) for x in m.euler), thrust_n=float(u[0]),
+            offboard_age_s=age))
 
     def advance(self) -> None:
         """One control period: autopilot -> flight controller -> truth vehicle, then the clock."""
@@ -236,6 +255,8 @@ class Sitl:
         self._prev_armed = ap.armed
         dt = self.period_us / 1e6
         u = self.fc.update(dt, v.measurement(), sp)
+        if self.blackbox.due():
+            self._record(sp, u)
         v.step(dt, u)
         self.time_us += self.period_us
         ap.now = self.time_s

@@ -316,3 +316,61 @@ def test_attitude_with_climb_rate_holds_altitude_and_climbs():
     assert traj[-1, 8] == pytest.approx(-1.0, abs=0.05)
     with pytest.raises(SetpointError, match="climb_rate: must be finite"):
         AttitudeClimbSetpoint(q=(1.0, 0.0, 0.0, 0.0), climb_rate=math.nan)
+
+
+
+def _reverse_during_yaw(gains: FlightControlGains | None, within_deg: float, late_ticks: int
+                        ) -> tuple[float, np.ndarray, bool]:
+    """MAVSDK's offboard_velocity example as a client flies it: east at 1 m/s turning to heading 90 deg,
+    then, *late_ticks* periods after the heading first came within *within_deg* of 90 (still yawing,
+    up to ~45 deg/s), backwards at 1 m/s in the body frame with yaw rate 0, converted to NED at the
+    heading of each 20 Hz setpoint. Returns the largest tilt (deg), the final NED velocity and whether
+    the vehicle crashed."""
+    veh = TruthVehicle(P, TruthSpec(), SitlPhysicsConfig())
+    x0 = np.zeros(12)
+    x0[2] = -2.5
+    veh.spawn(x0, hold=True)
+    fc = FlightController(P, gains, rate_hz=RATE_HZ)
+    fly(veh, fc, PositionSetpoint(position=(0.0, 0.0, -2.5)), 0.3)
+    veh.release_hold()
+    fly(veh, fc, PositionSetpoint(position=(3.0, 0.0, -2.5)), 4.0)
+    east = PositionSetpoint(None, velocity=(0.0, 1.0, 0.0), yaw=math.pi / 2)
+    n = 0
+    for _ in range(int(6 * RATE_HZ)):
+        veh.step(DT, fc.update(DT, veh.measurement(), east))
+        n += abs(math.degrees(veh.measurement().euler[2]) - 90.0) < within_deg
+        if n > late_ticks:
+            break
+    assert n > late_ticks, "the heading never came near 90 deg"
+    tilt, sp = 0.0, None
+    for k in range(int(5 * RATE_HZ)):
+        m = veh.measurement()
+        if k % 12 == 0:
+            c, s = math.cos(m.euler[2]), math.sin(m.euler[2])
+            sp = PositionSetpoint(None, velocity=(-c, -s, 0.0), yaw_rate=0.0)
+        veh.step(DT, fc.update(DT, m, sp))
+        tilt = max(tilt, math.degrees(math.acos(min(1.0, math.cos(m.euler[0]) * math.cos(m.euler[1])))))
+        if veh.crashed:
+            break
+    return tilt, veh.measurement().velocity, veh.crashed
+
+
+#: when the reversal starts: heading within 20 / 10 / 5 deg of the target, 0-8 periods later
+REVERSAL_STARTS = [(w, late) for w in (20.0, 10.0, 5.0) for late in (0, 4, 8)]
+
+
+def test_velocity_reversal_during_a_fast_yaw_stays_upright():
+    # a saturated mixer's commanded net rotor speed flips by ~900 rad/s each period; the gyroscopic
+    # compensation fed with it drove the roll/pitch loop into a growing limit cycle and a crash
+    for within, late in REVERSAL_STARTS:
+        tilt, v, crashed = _reverse_during_yaw(None, within, late)
+        assert not crashed and tilt < 35.0, (within, late, tilt, v)
+        assert np.hypot(v[0], v[1]) == pytest.approx(1.0, abs=0.15), (within, late, v)
+
+
+def test_gyroscopic_compensation_on_the_raw_command_is_what_crashed():
+    # the same flights with the rotor-lag model off (the former law) must show the failure, or the test
+    # above proves nothing
+    crashes = [_reverse_during_yaw(FlightControlGains(rate_rotor_lag_s=0.0), w, late)[2]
+               for w, late in REVERSAL_STARTS]
+    assert any(crashes), crashes

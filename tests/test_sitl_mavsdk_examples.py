@@ -171,16 +171,29 @@ async def offboard_flows(port: int) -> dict:
     return out
 
 
+def run_flow(sitl, flow, timeout: float) -> dict:
+    """Run a flow; a failure carries the SITL's log tail (its flight recorder is there on a crash)."""
+    try:
+        return asyncio.run(asyncio.wait_for(flow(sitl.offboard_remote), timeout))
+    except (AssertionError, TimeoutError) as exc:
+        pytest.fail(f"{exc}\n--- SITL log tail:\n{sitl.log()[-8000:]}")
+
+
+def check(ok: bool, what: str, out: dict, sitl) -> None:
+    if not ok:
+        pytest.fail(f"{what}: {out}\n--- SITL log tail:\n{sitl.log()[-8000:]}")
+
+
 def test_mavsdk_takeoff_and_land_example(sitl):
-    out = asyncio.run(asyncio.wait_for(takeoff_and_land(sitl.offboard_remote), 50.0))
-    assert out["mode_after_land"] == FlightMode.HOLD, out
-    assert out["goto_alt_m"] == pytest.approx(3.0, abs=0.4), out
+    out = run_flow(sitl, takeoff_and_land, 50.0)
+    check(out["mode_after_land"] == FlightMode.HOLD, "mode after landing", out, sitl)
+    check(abs(out["goto_alt_m"] - 3.0) < 0.4, "goto altitude", out, sitl)
     assert sitl.alive(), sitl.log()
 
 
 def test_mavsdk_offboard_position_and_velocity_examples(sitl):
-    out = asyncio.run(asyncio.wait_for(offboard_flows(sitl.offboard_remote), 60.0))
+    out = run_flow(sitl, offboard_flows, 60.0)
     n, e, d = out["rtl_landed_at"]
-    assert abs(n) < 0.6 and abs(e) < 0.6 and abs(d) < 0.1, out
-    assert abs(out["body_v"][0]) < 0.4, out
+    check(abs(n) < 0.6 and abs(e) < 0.6 and abs(d) < 0.1, "RTL landing point", out, sitl)
+    check(abs(out["body_v"][0]) < 0.4, "body velocity north component", out, sitl)
     assert sitl.alive(), sitl.log()

@@ -29,7 +29,7 @@ from scipy.spatial.transform import Rotation
 from quad_offboard.config import ConfigError, build_dataclass
 from quad_offboard.control.base import ControlOutput, ReferenceSample
 from quad_offboard.control.px4 import attitude as _att
-from quad_offboard.control.px4.mixer import net_rotor_speed_w2
+from quad_offboard.control.px4.mixer import gyro_net_rotor_speed
 from quad_offboard.control.px4.rate_control import RateControlGains, RateController, body_rates_kernel
 from quad_offboard.design.plant import LinearPlant, quadrotor_plant, rate_plant
 from quad_offboard.vehicle.dynamics import (
@@ -226,7 +226,9 @@ class PIDController:
             torques = self.rate_control.update(float(att[0]), float(att[1]), self._rates, rate_sp, h, False,
                                                self._omega_r)
             u = desaturate(np.array([f_z, *torques]), p)
-            self._omega_r = net_rotor_speed_w2(self._mix_inv @ u)
+            rp_limited = (float(u[1] != torques[0]), float(u[2] != torques[1]))
+            self._omega_r = gyro_net_rotor_speed(self._omega_r, self._mix_inv @ u, rp_limited, h,
+                                                 self.rate_control.gains.rotor_lag_s)
         y = self.plant.C @ x
         y_d = ref.y_d
         e = y - y_d

@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from quad_offboard.control.px4.mixer import mix_kernel, net_rotor_speed_w2
+from quad_offboard.control.px4.mixer import gyro_net_rotor_speed, mix_kernel
 from quad_offboard.control.px4.rate_control import RateControlGains, RateController, body_rates_kernel
 from quad_offboard.vehicle.dynamics import motor_mixer_matrix
 from quad_offboard.vehicle.params import VehicleParams
@@ -89,7 +89,8 @@ class RateLoop:
         self._u[1:4] = m
         mix_kernel(self._u, self._mixer, self._mixer_inv, self._w2_lo, self._w2_hi, self._w2, self._wrench,
                    self._limited)
-        self.omega_r = net_rotor_speed_w2(self._w2)
+        self.omega_r = gyro_net_rotor_speed(self.omega_r, self._w2, self._limited, dt,
+                                            self.controller.gains.rotor_lag_s)
         self.controller.mixer_limited(self._limited)
         self._out[:] = self._wrench[1:4]
 

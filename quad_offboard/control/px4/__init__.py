@@ -18,7 +18,7 @@ from quad_offboard.control.px4.attitude import (
     euler_to_quat,
     yaw_rate_feedforward,
 )
-from quad_offboard.control.px4.mixer import mix_kernel, net_rotor_speed_w2
+from quad_offboard.control.px4.mixer import gyro_net_rotor_speed, mix_kernel, net_rotor_speed_w2
 from quad_offboard.control.px4.rate_control import (
     RateControlGains,
     RateController,
@@ -30,5 +30,6 @@ from quad_offboard.control.px4.rate_control import (
 )
 
 __all__ = ["RateControlGains", "RateController", "attitude_control", "attitude_error", "body_rates_kernel",
-           "bodyz_to_attitude", "drift_compensation", "euler_to_quat", "mix_kernel", "net_rotor_speed_w2",
+           "bodyz_to_attitude", "drift_compensation", "euler_to_quat", "gyro_net_rotor_speed", "mix_kernel",
+           "net_rotor_speed_w2",
            "normalised_gain", "rate_control_kernel", "rate_torque_kernel", "yaw_rate_feedforward"]

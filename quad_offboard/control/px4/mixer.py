@@ -58,3 +58,22 @@ def net_rotor_speed_w2(w2: np.ndarray) -> float:
     """Omega_r = -w_1 + w_2 - w_3 + w_4 of the gyroscopic moment, from squared rotor speeds."""
     return (-math.sqrt(max(w2[0], 0.0)) + math.sqrt(max(w2[1], 0.0)) - math.sqrt(max(w2[2], 0.0))
             + math.sqrt(max(w2[3], 0.0)))
+
+
+def gyro_net_rotor_speed(previous: float, w2: np.ndarray, limited: np.ndarray, dt: float,
+                         tau_s: float) -> float:
+    """The net rotor speed Omega_r the rate loop's gyroscopic compensation uses next period, after the
+    mixer commanded the squared speeds *w2* with the saturation report *limited* (roll, pitch, yaw).
+
+    Unsaturated, it is the commanded value: what the rotors are heading for, which tracks body rates
+    best on the paper's large J_r. With roll or pitch saturated, it is that command passed through a
+    first-order lag of time constant *tau_s* from *previous* (the motors' lag). A saturated mixer puts
+    a diagonal pair at full speed and the other at zero, so the commanded Omega_r swings by some
+    900 rad/s from one period to the next while the rotors, slewing, follow only part of it; a
+    compensation built on the raw command flips sign each period, as strong as the whole torque
+    authority on the paper's J_r, and on a velocity reversal during a fast yaw the roll/pitch loop
+    ran into a growing limit cycle (the SITL crashed a MAVSDK body-velocity example this way)."""
+    target = net_rotor_speed_w2(w2)
+    if tau_s <= 0.0 or not (limited[0] or limited[1]):
+        return target
+    return previous + (target - previous) * (dt / (tau_s + dt))

@@ -78,6 +78,9 @@ class RateControlGains:
     d_cutoff_hz: float = 30.0
     #: add the torque cancelling eq. 5's inertial and rotor-gyroscopic drift (see the module docstring)
     drift_compensation: bool = True
+    #: time constant (s) of the rotor-speed lag the gyroscopic compensation assumes while the mixer
+    #: saturates roll or pitch (mixer.gyro_net_rotor_speed); unsaturated it uses the command itself
+    rotor_lag_s: float = 0.02
 
     def __post_init__(self) -> None:
         for name in ("p", "i", "d", "ff", "int_lim", "out_lim"):
@@ -88,6 +91,8 @@ class RateControlGains:
             raise ValueError(f"rate control out_lim must be positive, got {list(self.out_lim)}")
         if not (math.isfinite(self.d_cutoff_hz) and self.d_cutoff_hz >= 0):
             raise ValueError(f"rate control d_cutoff_hz must be >= 0, got {self.d_cutoff_hz}")
+        if not (math.isfinite(self.rotor_lag_s) and 0 <= self.rotor_lag_s <= 1):
+            raise ValueError(f"rate control rotor_lag_s must be in [0, 1] s, got {self.rotor_lag_s}")
 
     def as_array(self) -> np.ndarray:
         """The (6, 3) gain matrix of the kernels: rows p, i, d, ff, int_lim, out_lim."""
