@@ -307,3 +307,36 @@ def test_adaptation_bound_alarm_holds_when_configured(sitl_factory, tmp_path):
     rec = read_controller_log(tmp_path / "log" / "controller_log.csv")
     # the tick whose parameters crossed the bound was not sent: every flown tick is within it
     assert 0 < rec.diagnostics["theta_dev_norm"].max() <= 0.005
+
+
+@pytest.mark.slow
+def test_an_intruder_on_the_app_port_cannot_take_the_link(sitl_factory, tmp_path):
+    """While ``fly`` flies, another local process sends the app's udpin port random bytes, truncated and
+    bad-CRC frames and valid heartbeats of another autopilot and of a camera (tests/hostile_sender.py):
+    the flight completes with the same figures as ``simulate`` (lockstep is deterministic) and the
+    intruder receives nothing."""
+    sitl = sitl_factory("elevation")
+    fly = subprocess.Popen(fly_command(sitl, "elevation", tmp_path, controller=SUPERVISED),
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL)
+    intruder = None
+    try:
+        wait_rows(tmp_path / "log" / "controller_log.csv", 50, 60, fly)
+        port = int(sitl.url.rsplit(":", 1)[1])
+        intruder = subprocess.Popen([sys.executable, str(Path(__file__).with_name("hostile_sender.py")),
+                                     "--port", str(port), "--duration", "60", "--period", "0.005"],
+                                    stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        _, err = fly.communicate(timeout=FLY_TIMEOUT_S)
+    finally:
+        if fly.poll() is None:
+            fly.kill()
+        if intruder is not None:
+            intruder.send_signal(signal.SIGINT)
+    out, ierr = intruder.communicate(timeout=10)
+    assert fly.returncode == 0, err[-3000:]
+    doc = json.loads((tmp_path / "fly.json").read_text())
+    assert doc["failsafe"] is None and doc["completed"] and doc["hand_back_confirmed"], doc
+    assert_metrics_agree(doc, simulate_metrics("elevation", SUPERVISED))
+    lines = [ln for ln in out.splitlines() if ln.startswith("{")]
+    assert lines, ierr[-2000:]
+    summary = json.loads(lines[-1])
+    assert sum(summary["sent"].values()) > 200 and summary["received"] == 0, summary

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import json
 import os
 import socket
 import subprocess
@@ -457,3 +458,44 @@ def test_serial_open_errors_are_clear(tmp_path: Path) -> None:
                 pass
 
     run(main())
+
+
+# ---------------------------------------------------------------------------- hijack
+
+def test_udpin_reply_address_follows_only_the_discovered_autopilot() -> None:
+    """Another local process floods the app's udpin port with garbage, truncated and bad-CRC frames and
+    valid heartbeats of a second autopilot and of a camera: the app keeps talking to its autopilot
+    (heartbeats and commands reach it, acks come back) and sends the intruder nothing."""
+    hostile = str(Path(__file__).with_name("hostile_sender.py"))
+
+    async def main() -> tuple[dict, dict, MavlinkConnection]:
+        async with MavlinkConnection.open("udpin://127.0.0.1:0") as conn:
+            port = conn.local_address[1]
+            async with peer(f"udpout:127.0.0.1:{port}", "--telemetry", "local", duration=8.0) as (proc, ap_port):
+                async with AutopilotSession(conn, heartbeat_hz=10.0, timesync_hz=0) as session:
+                    await session.wait_autopilot(timeout=10.0)
+                    autopilot_addr = conn.transport.peer
+                    intruder = await asyncio.create_subprocess_exec(
+                        sys.executable, hostile, "--port", str(port), "--duration", "2.5",
+                        stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.PIPE)
+                    line = await asyncio.wait_for(intruder.stdout.readline(), 15)
+                    assert line.startswith(b"PORT "), line
+                    for _ in range(4):  # commands keep working through the flood
+                        await asyncio.sleep(0.4)
+                        assert conn.transport.peer == autopilot_addr
+                        result = await session.command_long(mavlink.MAV_CMD_DO_SET_MODE, 1, 6, 0, timeout=0.5)
+                        assert result == mavlink.MAV_RESULT_ACCEPTED
+                    out, err = await asyncio.wait_for(intruder.communicate(), 15)
+                    assert intruder.returncode == 0, err.decode()[-2000:]
+                    assert conn.transport.peer == autopilot_addr
+                    await shutdown_peer(session)
+                summary = await finish_peer(proc)
+        return json.loads(out.decode().strip().splitlines()[-1]), summary, conn
+
+    intruder, autopilot, conn = run(main())
+    assert sum(intruder["sent"].values()) > 100 and intruder["sent"]["foreign_heartbeat"] > 20, intruder
+    assert intruder["received"] == 0, intruder  # not one of our heartbeats, commands or setpoints
+    assert autopilot["received"].get("HEARTBEAT", 0) >= 15  # ours, 10 Hz, all along
+    assert autopilot["received"].get("COMMAND_LONG", 0) >= 4
+    assert conn.stats.foreign_rx > 20  # the intruder's valid frames, counted and ignored
+    assert conn.stats.parse_errors > 20  # its garbage, truncated and bad-CRC frames

@@ -26,6 +26,8 @@ log = logging.getLogger(__name__)
 Message = mavlink.MAVLink_message
 Listener = Callable[[Message], None]
 RATE_WINDOW_S = 2.0
+#: datagram senders remembered with their own parser (beyond it the oldest is forgotten)
+MAX_SENDERS = 16
 
 
 async def wait_with_timeout(awaitable, timeout: float | None):
@@ -59,6 +61,9 @@ class LinkStats:
     rx_bytes: int = 0
     tx_bytes: int = 0
     parse_errors: int = 0
+    #: valid messages from a sender other than the autopilot's address that did not move the reply
+    #: address (udpin: another system, or a spoofer without the autopilot's ids)
+    foreign_rx: int = 0
     queue_dropped: int = 0
     listener_errors: int = 0
     rx_by_type: dict[str, int] = field(default_factory=lambda: defaultdict(int))
@@ -198,6 +203,11 @@ class MavlinkConnection:
         self._subscriptions: set[Subscription] = set()
         self._flush_task: asyncio.Task | None = None
         self.closed = False
+        #: one parser per datagram sender, so that one sender's bytes never complete or corrupt another's
+        #: frame (a stream transport has one sender and uses ``self.mav``)
+        self._parsers: dict[tuple, mavlink.MAVLink] = {}
+        #: (sysid, compid) whose valid traffic alone moves the udpin reply address (set on discovery)
+        self.peer_identity: tuple[int, int] | None = None
 
     @classmethod
     @contextlib.asynccontextmanager
@@ -269,20 +279,50 @@ class MavlinkConnection:
             self.stats.tx_by_type[msg.get_type()] += 1
 
     # --------------------------------------------------------------- receive
-    def _on_data(self, data: bytes) -> None:
+    def lock_peer(self, system: int, component: int) -> None:
+        """From now on only valid traffic from (*system*, *component*) moves the udpin reply address
+        (MAVSDK keeps one remote per system likewise)."""
+        self.peer_identity = (int(system), int(component))
+
+    def _parser_for(self, sender: tuple | None) -> mavlink.MAVLink:
+        if sender is None:
+            return self.mav
+        parser = self._parsers.get(sender)
+        if parser is None:
+            if len(self._parsers) >= MAX_SENDERS:  # a flood from many ports: forget the oldest
+                del self._parsers[next(iter(self._parsers))]
+            parser = self._parsers[sender] = mavlink.MAVLink(None, self.source_system, self.source_component)
+            parser.robust_parsing = True
+        return parser
+
+    def _on_data(self, data: bytes, sender: tuple | None = None) -> None:
         now = time.monotonic()
         stamp = time.time()
         self.stats.rx_bytes += len(data)
+        parser = self._parser_for(sender)
         try:
-            msgs = self.mav.parse_buffer(data) or []
+            msgs = parser.parse_buffer(data) or []
         except Exception as exc:  # pymavlink raises MAVError on some malformed input
             self.stats.parse_errors += 1
             log.debug("parse error on %s: %s", self.url, exc)
             return
+        if sender is not None and parser.buf_len() > 0:
+            # a datagram carries whole frames: what is left is a truncated frame, never completed later
+            self.stats.parse_errors += 1
+            parser.buf = bytearray()
+            parser.buf_index = 0
+            parser.expected_length = mavlink.HEADER_LEN_V1 + 2
+            parser.have_prefix_error = False
         for msg in msgs:
             if msg.get_type() == "BAD_DATA":
                 self.stats.parse_errors += 1
                 continue
+            if sender is not None and self.transport is not None:
+                ident = self.peer_identity
+                if ident is None or (msg.get_srcSystem(), msg.get_srcComponent()) == ident:
+                    self.transport.set_peer(sender)
+                elif sender != self.transport.peer:
+                    self.stats.foreign_rx += 1
             self.stats._record_rx(msg, now)
             if self.tlog is not None:
                 self.tlog.write(msg.get_msgbuf(), stamp)

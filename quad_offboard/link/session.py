@@ -174,6 +174,8 @@ class AutopilotSession:
                                         autopilot_flavour(msg.autopilot), msg.autopilot, msg.type)
             log.info("autopilot found: sysid %d compid %d (%s)", self.target.system, self.target.component,
                      self.target.flavour)
+            # udpin: only this autopilot's traffic moves the reply address from now on
+            self.conn.lock_peer(self.target.system, self.target.component)
             assert self._found is not None
             self._found.set()
             if self.heartbeat_hz > 0:

@@ -1,7 +1,10 @@
 """Byte transports for the MAVLink link: UDP in/out, TCP client and serial, all on asyncio.
 
-Nothing here knows MAVLink: a transport delivers received bytes to ``on_data`` and writes bytes
-without blocking. Framing, CRC and parsing are pymavlink's (see ``connection.py``).
+Nothing here knows MAVLink: a transport delivers received bytes to ``on_data`` (with the sender's
+address for UDP, None for a stream) and writes bytes without blocking. Framing, CRC and parsing are
+pymavlink's (see ``connection.py``). On ``udpin`` the reply address is not the last sender: the
+connection moves it (:meth:`UdpTransport.set_peer`) only for valid MAVLink from the autopilot, so that
+garbage or another system on the port cannot take the link over.
 """
 
 from __future__ import annotations
@@ -109,7 +112,8 @@ def parse_url(url: str) -> LinkUrl:
     return LinkUrl(scheme, host=host, port=port, text=url)
 
 
-DataCallback = Callable[[bytes], None]
+#: ``on_data(data, sender)``: sender is the datagram's source address (UDP) or None (TCP, serial)
+DataCallback = Callable[[bytes, "tuple | None"], None]
 
 
 class Transport:
@@ -138,6 +142,12 @@ class Transport:
     def local_address(self) -> tuple | None:
         return None
 
+    #: where writes go (a datagram transport's reply address; None for a stream)
+    peer: tuple | None = None
+
+    def set_peer(self, addr: tuple) -> None:
+        """Reply to *addr* (datagram transports only; a stream has one peer)."""
+
 
 class _DatagramProtocol(asyncio.DatagramProtocol):
     def __init__(self, owner: UdpTransport) -> None:
@@ -153,7 +163,8 @@ class _DatagramProtocol(asyncio.DatagramProtocol):
 
 
 class UdpTransport(Transport):
-    """``udpin`` binds and replies to the last peer; ``udpout`` sends to a fixed address."""
+    """``udpin`` binds and replies to the peer the connection chose (:meth:`set_peer`); ``udpout``
+    sends to a fixed address."""
 
     def __init__(self, url: LinkUrl, on_data: DataCallback) -> None:
         super().__init__(url, on_data)
@@ -180,9 +191,14 @@ class UdpTransport(Transport):
                             f"{exc.strerror or exc}{hint}") from exc
 
     def _received(self, data: bytes, addr: tuple) -> None:
-        if self.url.scheme == "udpin":
+        self.on_data(data, addr)
+
+    def set_peer(self, addr: tuple) -> None:
+        """udpin: reply to *addr* from now on (udpout keeps its fixed address)."""
+        if self.url.scheme == "udpin" and addr != self.peer:
+            if self.peer is not None:
+                log.info("%s — autopilot now at %s:%s (was %s:%s)", self.url, addr[0], addr[1], *self.peer[:2])
             self.peer = addr
-        self.on_data(data)
 
     def write(self, data: bytes) -> bool:
         if self._transport is None or self.peer is None or self._transport.is_closing():
@@ -206,7 +222,7 @@ class _StreamProtocol(asyncio.Protocol):
         self.owner = owner
 
     def data_received(self, data: bytes) -> None:
-        self.owner.on_data(data)
+        self.owner.on_data(data, None)
 
     def connection_lost(self, exc: Exception | None) -> None:
         self.owner._lost(exc)
@@ -339,7 +355,7 @@ class SerialTransport(Transport):
                 self._loop.remove_reader(self.fd)
             return
         if data:
-            self.on_data(data)
+            self.on_data(data, None)
 
     def _flush_pending(self) -> None:
         assert self.fd is not None and self._loop is not None
