@@ -135,11 +135,7 @@ class Sitl:
         self.scenario = scenario
         physics = cfg.physics_config()
         truth = scenario.truth if scenario is not None else TruthSpec()
-        self.vehicle = TruthVehicle(estimated, truth, physics, events=scenario.events if scenario else ())
-        if scenario is not None:
-            x0 = scenario.initial_state.as_state()
-            x0[0:3] += scenario.origin_local_ned
-            self.vehicle.spawn(x0, hold=True)
+        self.vehicle = self._make_vehicle(estimated)
         self.home = physics.home
         self.period_us = check_period(cfg.lockstep.period_s if self.lockstep else cfg.control_period_s,
                                       "lockstep.period_s" if self.lockstep else "control_period_s")
@@ -192,6 +188,35 @@ class Sitl:
         self._observe()
 
     # --- lifecycle ------------------------------------------------------------------------------------------
+
+    def _make_vehicle(self, estimated: VehicleParams) -> TruthVehicle:
+        """The truth vehicle as at start: on the ground at home, or held at the scenario's start point."""
+        sc = self.scenario
+        truth = sc.truth if sc is not None else TruthSpec()
+        vehicle = TruthVehicle(estimated, truth, self.cfg.physics_config(), events=sc.events if sc else ())
+        if sc is not None:
+            x0 = sc.initial_state.as_state()
+            x0[0:3] += sc.origin_local_ned
+            vehicle.spawn(x0, hold=True)
+        return vehicle
+
+    def reboot(self) -> None:
+        """MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN param1 = 1 (disarmed only): the vehicle back to its start
+        (a crash cleared), the autopilot and flight controller restarted, the parameters kept (PX4
+        keeps them across a reboot), the clock and the links kept (clients stay connected)."""
+        self.vehicle = self._make_vehicle(self.vehicle.estimated)
+        self.fc = FlightController(self.vehicle.estimated, self.cfg.gains(), rate_hz=1e6 / self.period_us)
+        self.fc.hover_thrust = self.params.get("hover_throttle")
+        self.autopilot = Autopilot(self.cfg.flavour, self.params, self.home, self.cfg.system_id,
+                                   self.cfg.component_id)
+        self.autopilot.now = self.time_s
+        self.engaged_at_us = None
+        self._prev_armed = False
+        self._crash_logged = False
+        self.blackbox = BlackBox(self.period_us / 1e6)
+        self._snap = None
+        self._observe()
+        log.info("rebooted at sim t=%.2f s: vehicle reset to its start", self.time_s)
 
     def close(self) -> None:
         for ls in self.links:
@@ -483,6 +508,7 @@ class Sitl:
                     p[6] = p[6] + self.home.alt_m
         send: tuple[int, ...] = ()
         text = None
+        reboot = 0
         if cmd == M.MAV_CMD_SET_MESSAGE_INTERVAL:
             ok = math.isfinite(p[0]) and math.isfinite(p[1]) and \
                 ls.streams.set_interval(int(p[0]), p[1], self.time_us)
@@ -501,6 +527,17 @@ class Sitl:
             result, send = M.MAV_RESULT_ACCEPTED, (M.MAVLINK_MSG_ID_AUTOPILOT_VERSION,)
         elif cmd == M.MAV_CMD_GET_HOME_POSITION:
             result, send = M.MAV_RESULT_ACCEPTED, (M.MAVLINK_MSG_ID_HOME_POSITION,)
+        elif cmd == M.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN:
+            what = int(p[0]) if math.isfinite(p[0]) else -1
+            if what == 0:
+                result = M.MAV_RESULT_ACCEPTED  # "do nothing for the autopilot"
+            elif what not in (1, 2):
+                result, text = M.MAV_RESULT_UNSUPPORTED, f"Reboot: param1 {p[0]:g} not supported (1 reboot, 2 shutdown)"
+            elif self.autopilot.armed:
+                result, text = M.MAV_RESULT_DENIED, "Reboot denied: vehicle armed, disarm first"
+            else:
+                result = M.MAV_RESULT_ACCEPTED
+                reboot = what
         else:
             res = self.autopilot.handle_command(cmd, p)
             result, send, text = res.result, res.send, res.text
@@ -517,6 +554,14 @@ class Sitl:
         if text:
             self.statustext(M.MAV_SEVERITY_WARNING, text)
         self._flush_autopilot()
+        if reboot == 1:
+            self.statustext(M.MAV_SEVERITY_INFO, "Rebooting: vehicle reset to its start")
+            self.reboot()
+            self.send_heartbeat()
+        elif reboot == 2:
+            self.statustext(M.MAV_SEVERITY_INFO, "Shutting down")
+            log.info("shutdown commanded by %s:%d", *peer.addr)
+            self.running = False
 
     def _on_setpoint(self, ls: LinkState, msg, peer: Peer) -> None:
         if not self._for_us(msg.target_system, msg.target_component):

@@ -55,7 +55,7 @@ def free_tcp_port() -> int:
 
 # ------------------------------------------------------------------------------- URLs
 @pytest.mark.parametrize(("url", "fragment"), [
-    ("udpin://:14540", "give a host, e.g. udpin://0.0.0.0:14540"),
+    ("udpin://:14540", "give a host, e.g. udpin://127.0.0.1:14540"),
     ("udpout://127.0.0.1", "give host and port"),
     ("udpout://127.0.0.1:abc", "'abc' is not a number"),
     ("udpout://127.0.0.1:70000", "out of range"),
@@ -499,3 +499,16 @@ def test_udpin_reply_address_follows_only_the_discovered_autopilot() -> None:
     assert autopilot["received"].get("COMMAND_LONG", 0) >= 4
     assert conn.stats.foreign_rx > 20  # the intruder's valid frames, counted and ignored
     assert conn.stats.parse_errors > 20  # its garbage, truncated and bad-CRC frames
+
+
+def test_udpin_on_every_interface_is_warned_about(caplog) -> None:
+    async def main() -> None:
+        async with MavlinkConnection.open("udpin://0.0.0.0:0"):
+            pass
+        async with MavlinkConnection.open("udpin://127.0.0.1:0"):
+            pass
+
+    with caplog.at_level("WARNING", logger="quad_offboard.link.transport"):
+        run(main())
+    warned = [r.getMessage() for r in caplog.records if "every network interface" in r.getMessage()]
+    assert len(warned) == 1 and "udpin://127.0.0.1:0" in warned[0], warned

@@ -12,7 +12,7 @@ from quad_offboard.service.config import FlyConfig, load_fly_config
 
 def test_bad_url_is_a_configuration_error(capsys):
     assert main(["fly", "--connect", "udpin://:14540", "--scenario", "circle", "--headless"]) == 2
-    assert "give a host, e.g. udpin://0.0.0.0:14540" in capsys.readouterr().err
+    assert "give a host, e.g. udpin://127.0.0.1:14540" in capsys.readouterr().err
 
 
 def test_unknown_scenario_gets_a_did_you_mean(capsys):

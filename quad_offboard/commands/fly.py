@@ -15,7 +15,7 @@ HELP = "fly a scenario offboard over MAVLink (telemetry in, MRAC at a fixed rate
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--connect", required=True, metavar="URL",
-                        help="udpin://0.0.0.0:14540, udpout://HOST:PORT, tcp://HOST:PORT or serial:///dev/X:BAUD")
+                        help="udpin://127.0.0.1:14540, udpout://HOST:PORT, tcp://HOST:PORT or serial:///dev/X:BAUD")
     add_flight_arguments(parser)
 
 

@@ -23,6 +23,8 @@ from dataclasses import dataclass
 log = logging.getLogger(__name__)
 
 SCHEMES = ("udpin", "udpout", "tcp", "serial")
+#: udpin hosts that bind every interface (the app is then reachable from the whole network)
+WILDCARD_HOSTS = ("0.0.0.0", "::", "")
 #: termios baud constants available on this platform.
 BAUD_RATES = {int(name[1:]): getattr(termios, name) for name in dir(termios)
               if name.startswith("B") and name[1:].isdigit() and int(name[1:]) > 0}
@@ -69,7 +71,7 @@ def parse_url(url: str) -> LinkUrl:
     ``serial:///dev/X:BAUD`` into a :class:`LinkUrl`; raise :class:`LinkUrlError` with an example."""
     if not isinstance(url, str) or "://" not in url:
         raise LinkUrlError(
-            f"{url!r} — not a connection URL; use udpin://0.0.0.0:14540, udpout://127.0.0.1:14580, "
+            f"{url!r} — not a connection URL; use udpin://127.0.0.1:14540, udpout://127.0.0.1:14580, "
             "tcp://127.0.0.1:5760 or serial:///dev/ttyACM0:921600")
     scheme, rest = url.split("://", 1)
     scheme = scheme.lower()
@@ -93,7 +95,7 @@ def parse_url(url: str) -> LinkUrl:
             raise LinkUrlError(f"{url} — unsupported baud rate {baud}; use one of "
                                + ", ".join(str(b) for b in sorted(BAUD_RATES) if b >= 9600))
         return LinkUrl(scheme, device=device, baud=baud, text=url)
-    default_host = "0.0.0.0" if scheme == "udpin" else "127.0.0.1"
+    default_host = "127.0.0.1"
     example = f"{scheme}://{default_host}:{14540 if scheme == 'udpin' else 14580}"
     if scheme == "tcp":
         example = "tcp://127.0.0.1:5760"
@@ -173,6 +175,11 @@ class UdpTransport(Transport):
 
     async def open(self) -> None:
         loop = asyncio.get_running_loop()
+        if self.url.scheme == "udpin" and self.url.host in WILDCARD_HOSTS:
+            log.warning("%s — bound to every network interface: any host that reaches port %d can talk to "
+                        "the app (MAVLink has no authentication without signing). Bind the interface of "
+                        "the autopilot link instead, e.g. udpin://127.0.0.1:%d for a SITL or a local "
+                        "autopilot.", self.url, self.url.port, self.url.port)
         try:
             if self.url.scheme == "udpin":
                 self._transport, _ = await loop.create_datagram_endpoint(
