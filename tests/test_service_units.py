@@ -241,3 +241,22 @@ def test_stream_burst_leaves_out_switched_off_streams_and_due_is_cheap_between()
     assert sorted(s.due(0)) == sorted([m.MAVLINK_MSG_ID_ODOMETRY, m.MAVLINK_MSG_ID_HEARTBEAT])
     assert s.due(4000) == [] and s.due(16000) == []
     assert s.due(20000) == [m.MAVLINK_MSG_ID_ODOMETRY]  # 50 Hz: every 20 ms, no drift
+
+
+def test_stop_message_never_claims_a_hand_back_it_did_not_command():
+    from quad_offboard.service.runner import stop_message
+    from quad_offboard.service.supervisor import Trigger
+
+    q = Trigger("pilot", "key 'q' pressed", "land")
+    assert stop_message(q, engaged=False, confirmed=None) == \
+        "stopped by the pilot (key 'q' pressed): before engagement, nothing to hand back " \
+        "(neither armed nor in offboard)"
+    assert stop_message(q, engaged=True, confirmed=True) == "stopped by the pilot (key 'q' pressed): land confirmed"
+    assert stop_message(q, engaged=True, confirmed=False).endswith("land NOT confirmed")
+    # armed by the app for its take-off, not yet engaged: the land it commanded is reported as such
+    assert stop_message(q, engaged=False, confirmed=True).endswith("before engagement: land confirmed")
+    sig = Trigger("signal", "SIGINT received", "land")
+    assert stop_message(sig, engaged=True, confirmed=True) == "interrupted (SIGINT received): land confirmed"
+    tilt = Trigger("tilt", "tilt 62 deg", "land")
+    assert stop_message(tilt, engaged=True, confirmed=False) == "failsafe tilt: tilt 62 deg -> land (NOT confirmed)"
+    assert stop_message(tilt, engaged=True, confirmed=None) == "failsafe tilt: tilt 62 deg -> land"

@@ -789,14 +789,15 @@ class FlightRunner:
         """Run until the scenario is done or a stop is requested."""
         await self._until_stop(self.control_done.wait())
 
-    async def hand_back(self, action: handshake.HandBack) -> bool:
-        """Hold or land, confirmed in the heartbeat (safe setpoints stream meanwhile)."""
+    async def hand_back(self, action: handshake.HandBack) -> bool | None:
+        """Hold or land, confirmed in the heartbeat (safe setpoints stream meanwhile). None: nothing to
+        hand back (no autopilot found, or it is neither armed nor in the offboard mode)."""
         if self.phase in ("control", "takeoff", "paused"):
             self.phase = "stream"
         hb = self.session.heartbeat
         offboard = handshake.in_mode(hb, handshake.offboard_mode(self.flavour), self.flavour)
         if self.session.target is None or (not hb.armed and not offboard):
-            return True
+            return None
         ok = await handshake.hand_back(self.session, self.flavour, action, self.cfg.confirm_timeout_s)
         if ok:
             self.note(logging.INFO, "handed back: %s confirmed in the heartbeat", action)
@@ -879,26 +880,19 @@ class FlightRunner:
                 confirmed = await self.hand_back(action)
                 if confirmed and action == "land" and self.cfg.disarm_after_land:
                     await self.land_and_disarm()
-                if not confirmed:
+                if confirmed is False:
                     code = EXIT_FAILSAFE
                     message = f"scenario flown, but the {action} hand-back was not confirmed"
             else:
                 trig = self.stop_reason
                 confirmed = await self.hand_back(trig.action if trig.action != "warn" else "hold")
                 code = self.stop_code
-                if code == EXIT_LINK_LOST or (not confirmed and not self.link_alive()):
+                if code == EXIT_LINK_LOST or (confirmed is False and not self.link_alive()):
                     code = EXIT_LINK_LOST
                     message = (f"link to the autopilot lost: {trig.cause}; {trig.action} could not be "
                                "confirmed")
-                elif trig.kind == "signal":
-                    message = f"interrupted ({trig.cause}): " + (
-                        f"{trig.action} confirmed" if self.engaged and confirmed else
-                        f"{trig.action} NOT confirmed" if self.engaged else "the vehicle was not engaged")
-                elif trig.kind == "pilot":
-                    message = f"stopped by the pilot ({trig.cause}): {trig.action}" + \
-                        (" confirmed" if confirmed else " NOT confirmed")
                 else:
-                    message = f"failsafe {trig.describe()}" + ("" if confirmed else " (NOT confirmed)")
+                    message = stop_message(trig, self.engaged, confirmed)
         except FlightAbort as exc:
             code, message = exc.code, str(exc)
             if self.stop_reason is not None and exc.code != EXIT_HANDSHAKE:
@@ -921,6 +915,24 @@ class FlightRunner:
             remove_listener()
         self.note(logging.INFO if code == EXIT_OK else logging.ERROR, "%s (exit %d)", message, code)
         return self.result(code, message, confirmed)
+
+
+def stop_message(trig: Trigger, engaged: bool, confirmed: bool | None) -> str:
+    """What a stopped flight says: the cause, and whether the hand-back (*confirmed*: True, False, or
+    None when there was nothing to hand back) was confirmed. A stop before engagement never claims a
+    land or hold it did not command."""
+    if confirmed is None:
+        outcome = ("nothing to hand back (neither armed nor in offboard)" if engaged else
+                   "before engagement, nothing to hand back (neither armed nor in offboard)")
+    else:
+        outcome = f"{trig.action} " + ("confirmed" if confirmed else "NOT confirmed")
+        if not engaged:
+            outcome = f"before engagement: {outcome}"
+    if trig.kind == "signal":
+        return f"interrupted ({trig.cause}): {outcome}"
+    if trig.kind == "pilot":
+        return f"stopped by the pilot ({trig.cause}): {outcome}"
+    return f"failsafe {trig.describe()}" + (" (NOT confirmed)" if confirmed is False else "")
 
 
 def install_signal_handlers(runner: FlightRunner) -> Callable[[], None]:
