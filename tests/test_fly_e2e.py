@@ -340,3 +340,39 @@ def test_an_intruder_on_the_app_port_cannot_take_the_link(sitl_factory, tmp_path
     assert lines, ierr[-2000:]
     summary = json.loads(lines[-1])
     assert sum(summary["sent"].values()) > 200 and summary["received"] == 0, summary
+
+
+@pytest.mark.slow
+def test_a_ground_station_taking_over_mid_flight_stops_the_app(sitl_factory, tmp_path):
+    """A ground station switches the autopilot to HOLD mid-flight: ``fly`` freezes adaptation (no
+    controller row after it), commands nothing (no hand-back), never re-engages, exits 6 and says why."""
+    from pymavlink import mavutil
+
+    sitl = sitl_factory("circle")
+    sitl_port = int(re.search(r"offboard=127\.0\.0\.1:(\d+)->", sitl.ready_line).group(1))
+    fly = subprocess.Popen(fly_command(sitl, "circle", tmp_path, controller=SUPERVISED),
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL)
+    gcs = mavutil.mavlink_connection(f"udpout:127.0.0.1:{sitl_port}", source_system=255, source_component=190,
+                                     dialect="common")
+    try:
+        wait_rows(tmp_path / "log" / "controller_log.csv", 300, 60, fly)
+        m = gcs.mav
+        m.heartbeat_send(m.MAV_TYPE_GCS if hasattr(m, "MAV_TYPE_GCS") else 6, 8, 0, 0, 4)
+        # DO_SET_MODE: custom mode, PX4 main mode 4 (AUTO) sub mode 3 (LOITER = Hold)
+        m.command_long_send(1, 1, 176, 0, 1 | 128, 4, 3, 0, 0, 0, 0)
+        _, err = fly.communicate(timeout=30)
+    finally:
+        if fly.poll() is None:
+            fly.kill()
+        gcs.close()
+    assert fly.returncode == 6, err[-3000:]
+    assert "the autopilot left OFFBOARD (now LOITER)" in err and "nothing commanded since" in err
+    doc = json.loads((tmp_path / "fly.json").read_text())
+    assert doc["failsafe"] is None and doc["stopped_by"].startswith("takeover:")
+    assert doc["hand_back_confirmed"] is None and not doc["completed"]
+    rec = read_controller_log(tmp_path / "log" / "controller_log.csv")
+    assert len(rec) == doc["ticks"] and rec.summary["stopped_by"].startswith("takeover:")
+    assert "handed back" not in (tmp_path / "log" / "fly.log").read_text()
+    modes = re.findall(r"mode (\S+) -> (\S+) at sim", (tmp_path / "sitl0.log").read_text())
+    after = modes[modes.index(("OFFBOARD", "AUTO.LOITER")) + 1:]
+    assert all(dst != "OFFBOARD" for _src, dst in after), modes  # never re-engaged

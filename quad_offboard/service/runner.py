@@ -68,6 +68,9 @@ EXIT_CONFIG = 2
 EXIT_FAILSAFE = 3
 EXIT_LINK_LOST = 4
 EXIT_HANDSHAKE = 5
+#: the autopilot left the offboard mode or disarmed mid-flight (an RC switch, a ground station, its
+#: own failsafe): the app stopped commanding at once and did not re-engage
+EXIT_TAKEOVER = 6
 EXIT_SIGINT = 130
 EXIT_SIGTERM = 143
 
@@ -75,7 +78,7 @@ Phase = Literal["stream", "takeoff", "hold-position", "control", "paused", "idle
 POSITION_SOURCES = ("LOCAL_POSITION_NED", "ODOMETRY")
 ATTITUDE_SOURCES = ("ATTITUDE", "ATTITUDE_QUATERNION", "ODOMETRY")
 #: stop kinds that are the pilot's, not the supervisor's (no failsafe; exit 0 / 130 / 143)
-PILOT_KINDS = ("pilot", "signal")
+PILOT_KINDS = ("pilot", "signal", "takeover")
 #: SET_POSITION_TARGET_LOCAL_NED type_mask: position + yaw (velocity, acceleration, yaw rate ignored).
 POSITION_ONLY_MASK = 0b0000_1001_1111_1000
 #: Lockstep: wall time without the next tick after which the last answer is sent again (a lost
@@ -375,8 +378,32 @@ class FlightRunner:
             return None
 
     def _on_message(self, msg) -> None:
-        if msg.get_type() == "ODOMETRY":
+        mtype = msg.get_type()
+        if mtype == "ODOMETRY":
             self._odometry_usec = int(msg.time_usec)
+        elif mtype == "HEARTBEAT" and self.engaged and self.stop_reason is None and \
+                self.phase in ("control", "takeoff", "hold-position"):
+            hb = self.session.heartbeat  # the session has taken this heartbeat in already
+            mode = handshake.offboard_mode(self.flavour)
+            if not hb.armed or not handshake.in_mode(hb, mode, self.flavour):
+                self._taken_over(hb, mode.name)
+
+    def _taken_over(self, hb, offboard_name: str) -> None:
+        """The autopilot left OFFBOARD / GUIDED_NOGPS or disarmed while we were flying: someone else (a
+        pilot's switch, a ground station, the autopilot's own failsafe) has the vehicle. Adaptation is
+        frozen at once (the controller is not stepped again), nothing is commanded, nothing re-engages.
+        In lockstep the safe setpoint still answers each tick (the SITL's clock needs an answer; an
+        autopilot ignores offboard setpoints outside the offboard mode)."""
+        now = hb.mode if hb.armed else f"{hb.mode}, disarmed"
+        trig = Trigger("takeover", f"the autopilot left {offboard_name} (now {now}): the pilot, a ground "
+                       "station or the autopilot's own failsafe has the vehicle", "release")
+        self.stop_reason = trig
+        self.stop_code = EXIT_TAKEOVER
+        self.failsafe_time_unix = time.time()
+        self.phase = "stream" if self.req.lockstep else "idle"
+        self.note(logging.WARNING, "stop: %s; adaptation frozen, not commanding, not re-engaging",
+                  trig.describe())
+        self.stop_event.set()
 
     def _stamp(self, sample) -> tuple[int, int]:
         """(time_boot_ms, time_usec) to stamp a setpoint with: the tick's own stamps (lockstep)."""
@@ -883,6 +910,8 @@ class FlightRunner:
                 if confirmed is False:
                     code = EXIT_FAILSAFE
                     message = f"scenario flown, but the {action} hand-back was not confirmed"
+            elif self.stop_reason.kind == "takeover":
+                code, message = EXIT_TAKEOVER, f"stopped: {self.stop_reason.cause}; nothing commanded since"
             else:
                 trig = self.stop_reason
                 confirmed = await self.hand_back(trig.action if trig.action != "warn" else "hold")

@@ -23,7 +23,8 @@ from typing import Literal
 
 import numpy as np
 
-Action = Literal["hold", "land", "warn"]
+#: what a stop does: hand back in hold or land, only warn, or release (someone else has the vehicle)
+Action = Literal["hold", "land", "warn", "release"]
 
 
 @dataclass(frozen=True)
