@@ -50,6 +50,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-gcs", action="store_true", help="run the offboard link only")
     p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                    help="override a MAVLink parameter at start (repeatable), e.g. COM_OF_LOSS_T=0.5")
+    p.add_argument("--signing-key", metavar="FILE", help="MAVLink 2 signing key file (64 hex digits, mode "
+                   "600; `quad-offboard keygen FILE`): sign every frame, check signed ones")
+    p.add_argument("--require-signing", action="store_true",
+                   help="with --signing-key: reject unsigned, wrongly signed and replayed frames")
     p.add_argument("--duration", type=float, metavar="S", help="stop after S simulated seconds")
     p.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
     return p
@@ -112,6 +116,10 @@ def resolve_config(args: argparse.Namespace) -> SitlConfig:
         links[name] = _with_port(links[name], bind, remote)
     if args.no_gcs:
         links.pop("gcs", None)
+    if args.signing_key:
+        changes["signing_key_file"] = args.signing_key
+    if args.require_signing:
+        changes["require_signing"] = True
     changes["links"] = links
     return cfg.replace(**changes)
 

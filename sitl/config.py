@@ -89,6 +89,11 @@ class SitlConfig:
     params: dict[str, float] = field(default_factory=dict)
     physics: dict[str, Any] = field(default_factory=dict)
     flight_control: dict[str, Any] = field(default_factory=dict)
+    #: MAVLink 2 signing: a key file (64 hex digits or 32 raw bytes, mode 600; `quad-offboard keygen`);
+    #: with it every frame sent is signed and signed frames are checked
+    signing_key_file: str | None = None
+    #: with a key: reject unsigned, wrongly signed and replayed frames (RADIO_STATUS excepted)
+    require_signing: bool = False
 
     def __post_init__(self) -> None:
         if not 1 <= self.system_id <= 255:
@@ -110,6 +115,8 @@ class SitlConfig:
             stream_rates_from_config(link.streams, f"links.{name}.streams")
         if self.peer_timeout_s <= 0:
             raise ConfigError("peer_timeout_s: must be positive")
+        if self.require_signing and not self.signing_key_file:
+            raise ConfigError("require_signing: needs signing_key_file (or --signing-key FILE)")
 
     def physics_config(self) -> SitlPhysicsConfig:
         return physics_config_from_dict(self.physics, where="physics")

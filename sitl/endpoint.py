@@ -21,6 +21,8 @@ from dataclasses import dataclass, field
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from quad_offboard.config import ConfigError
+from quad_offboard.link.signing import SigningState
+from quad_offboard.link.signing import enable as enable_signing
 
 #: At most this many datagrams are read per :meth:`Link.read` call, so a flood cannot starve the sim.
 MAX_DATAGRAMS_PER_READ = 256
@@ -85,7 +87,8 @@ class Link:
     """One UDP endpoint: bind address, default remote, peers, pymavlink encoder with its own sequence."""
 
     def __init__(self, name: str, bind: str, remote: str, system_id: int, component_id: int,
-                 allow_non_loopback: bool = False, peer_timeout_s: float = 10.0) -> None:
+                 allow_non_loopback: bool = False, peer_timeout_s: float = 10.0,
+                 signing_key: bytes | None = None, require_signing: bool = False, link_id: int = 0) -> None:
         self.name = name
         self.bind_addr = parse_hostport(bind, f"links.{name}.bind", allow_non_loopback)
         self.remote = parse_hostport(remote, f"links.{name}.remote", allow_non_loopback) if remote else None
@@ -100,6 +103,11 @@ class Link:
                               "SITL running? choose another port") from exc
         self.sock.setblocking(False)
         self.mav = mavlink.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
+        #: MAVLink 2 signing of this link (None: off); one state shared by the encoder and every parser
+        self.signing: SigningState | None = None
+        if signing_key is not None:
+            self.signing = SigningState(require=require_signing)
+            enable_signing(self.mav, signing_key, self.signing, link_id=link_id)
         self.peers: dict[tuple[str, int], Peer] = {}
         self.stats = LinkStats()
 
@@ -141,6 +149,8 @@ class Link:
                     del self.peers[min(self.peers, key=lambda a: self.peers[a].last_heard)]
                 parser = mavlink.MAVLink(None)
                 parser.robust_parsing = True
+                if self.signing is not None:
+                    enable_signing(parser, b"", self.signing, shared=self.mav.signing)
                 peer = self.peers[addr] = Peer(addr=addr, last_heard=now, parser=parser)
             peer.last_heard = now
             try:

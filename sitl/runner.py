@@ -31,6 +31,8 @@ import numpy as np
 from pymavlink import mavftp_op
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from quad_offboard.config import ConfigError
+from quad_offboard.link.signing import SigningError, key_id, load_key
 from quad_offboard.scenario import Scenario, TruthSpec
 from quad_offboard.vehicle.params import VehicleParams
 from sitl.autopilot import Autopilot
@@ -160,10 +162,20 @@ class Sitl:
         self.fc.hover_thrust = self.params.get("hover_throttle")
         self.autopilot = Autopilot(cfg.flavour, self.params, self.home, cfg.system_id, cfg.component_id)
         self.links: list[LinkState] = []
+        key = None
+        if cfg.signing_key_file:
+            try:
+                key = load_key(cfg.signing_key_file)
+            except SigningError as exc:
+                raise ConfigError(str(exc)) from exc
+            log.info("MAVLink 2 signing on (key %s)%s", key_id(key),
+                     ": unsigned, wrongly signed and replayed frames rejected" if cfg.require_signing else "")
+        self._signing_said: dict[tuple[str, str], float] = {}
         try:
-            for name, lc in cfg.links.items():
+            for i, (name, lc) in enumerate(cfg.links.items()):
                 link = Link(name, lc.bind, lc.remote, cfg.system_id, cfg.component_id,
-                            cfg.allow_non_loopback, cfg.peer_timeout_s)
+                            cfg.allow_non_loopback, cfg.peer_timeout_s, signing_key=key,
+                            require_signing=cfg.require_signing, link_id=i)
                 self.links.append(LinkState(link, StreamScheduler(stream_rates_from_config(
                     lc.streams, f"links.{name}.streams"))))
         except Exception:
@@ -396,7 +408,23 @@ class Sitl:
                 except Exception:  # a bug in one handler must not stop the vehicle
                     log.exception("error handling %s from %s", msg.get_type(), peer.addr)
             self.params.set_internal("bad_frames", sum(s.link.stats.bad_frames for s in self.links))
+            if link.signing is not None and link.signing.rejected_ids:
+                self._report_signing(link, now)
         self._flush_autopilot()
+
+    def _report_signing(self, link: Link, now: float) -> None:
+        """Say why frames were rejected by signing: a log line per (reason, message) as it happens, a
+        STATUSTEXT at most every 5 s per reason (the signing spec leaves the reply to the receiver)."""
+        st = link.signing
+        assert st is not None
+        for (reason, msg_id), n in st.rejected_ids.items():
+            name = mavlink.mavlink_map[msg_id].msgname if msg_id in mavlink.mavlink_map else f"id {msg_id}"
+            log.warning("signing: rejected %d %s frame(s) on link %s: %s", n, name, link.name, reason)
+            key = (link.name, reason)
+            if now - self._signing_said.get(key, -math.inf) >= 5.0:
+                self._signing_said[key] = now
+                self.statustext(M.MAV_SEVERITY_WARNING, f"Signing: {name} rejected, {reason}")
+        st.rejected_ids.clear()
 
     def _for_us(self, target_system: int, target_component: int) -> bool:
         return target_system in (0, self.cfg.system_id) and target_component in (0, self.cfg.component_id)

@@ -7,6 +7,11 @@ control_period_s: 0.004   # real-time tick: internal controllers at 250 Hz, stre
 speed: 1.0                # real-time factor (--speed X)
 allow_non_loopback: false # only 127.0.0.0/8 unless true
 peer_timeout_s: 10.0      # forget a client this long after its last datagram
+# MAVLink 2 signing (--signing-key FILE, --require-signing): a key file of 64 hex digits, mode 600
+# (`quad-offboard keygen FILE`); with it every frame sent is signed and signed frames are checked;
+# require_signing also rejects unsigned, wrongly signed and replayed frames (and says why)
+signing_key_file: null
+require_signing: false
 
 # PX4 SITL's layout: offboard API link binds 14580 and sends to 14540, GCS link binds 18570 -> 14550.
 # Both also reply to whoever talks to them. streams: MESSAGE: Hz (SET_MESSAGE_INTERVAL changes them).

@@ -16,6 +16,11 @@ HELP = "fly a scenario offboard over MAVLink (telemetry in, MRAC at a fixed rate
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--connect", required=True, metavar="URL",
                         help="udpin://127.0.0.1:14540, udpout://HOST:PORT, tcp://HOST:PORT or serial:///dev/X:BAUD")
+    parser.add_argument("--signing-key", type=Path, metavar="FILE",
+                        help="MAVLink 2 signing key file (`quad-offboard keygen FILE`; the autopilot has the "
+                        "same key): every frame sent is signed")
+    parser.add_argument("--require-signing", action="store_true",
+                        help="with --signing-key: refuse unsigned, wrongly signed and replayed autopilot traffic")
     add_flight_arguments(parser)
 
 
@@ -102,7 +107,8 @@ def build_request(args: argparse.Namespace, url: str):
     dashboard = args.dashboard if args.dashboard is not None else sys.stdout.isatty()
     return FlyRequest(url=url, scenario=load_scenario(args.scenario), cfg=flight_config(args),
                       lockstep=bool(args.lockstep), duration_s=args.duration, log_dir=args.log,
-                      dashboard=dashboard)
+                      dashboard=dashboard, signing_key_file=getattr(args, "signing_key", None),
+                      require_signing=bool(getattr(args, "require_signing", False)))
 
 
 def execute(req, json_path: str | None) -> int:

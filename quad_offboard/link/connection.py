@@ -18,6 +18,8 @@ from pathlib import Path
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from quad_offboard.link.signing import SigningState
+from quad_offboard.link.signing import enable as enable_signing
 from quad_offboard.link.tlog import TlogWriter
 from quad_offboard.link.transport import LinkUrl, Transport, make_transport, parse_url
 
@@ -186,12 +188,19 @@ class MavlinkConnection:
     """An open MAVLink link. Create with ``async with MavlinkConnection.open(url) as conn``."""
 
     def __init__(self, url: str | LinkUrl, source_system: int = 1, source_component: int = 191,
-                 tlog_path: str | Path | None = None, connect_timeout: float = 5.0) -> None:
+                 tlog_path: str | Path | None = None, connect_timeout: float = 5.0,
+                 signing_key: bytes | None = None, require_signing: bool = False) -> None:
         self.url = url if isinstance(url, LinkUrl) else parse_url(url)
         self.stats = LinkStats()
         self._writer = _FrameWriter(self)
         self.mav = mavlink.MAVLink(self._writer, srcSystem=source_system, srcComponent=source_component)
         self.mav.robust_parsing = True
+        #: MAVLink 2 signing (None: off): every frame sent signed, signed frames checked, with
+        #: *require_signing* unsigned / wrongly signed / replayed frames rejected (link/signing.py)
+        self.signing: SigningState | None = None
+        if signing_key is not None:
+            self.signing = SigningState(require=require_signing)
+            enable_signing(self.mav, signing_key, self.signing)
         self.mav.send_callback = self._sent
         self.mav.send_callback_args = ()
         self.mav.send_callback_kwargs = {}
@@ -212,10 +221,12 @@ class MavlinkConnection:
     @classmethod
     @contextlib.asynccontextmanager
     async def open(cls, url: str | LinkUrl, source_system: int = 1, source_component: int = 191,
-                   tlog_path: str | Path | None = None,
-                   connect_timeout: float = 5.0) -> AsyncIterator[MavlinkConnection]:
+                   tlog_path: str | Path | None = None, connect_timeout: float = 5.0,
+                   signing_key: bytes | None = None,
+                   require_signing: bool = False) -> AsyncIterator[MavlinkConnection]:
         """Open the link (raises ``LinkUrlError`` / ``LinkError`` with an actionable message)."""
-        conn = cls(url, source_system, source_component, tlog_path, connect_timeout)
+        conn = cls(url, source_system, source_component, tlog_path, connect_timeout, signing_key,
+                   require_signing)
         await conn.start()
         try:
             yield conn
@@ -293,6 +304,8 @@ class MavlinkConnection:
                 del self._parsers[next(iter(self._parsers))]
             parser = self._parsers[sender] = mavlink.MAVLink(None, self.source_system, self.source_component)
             parser.robust_parsing = True
+            if self.signing is not None:  # one signing state per link: a replay from elsewhere is a replay
+                enable_signing(parser, b"", self.signing, shared=self.mav.signing)
         return parser
 
     def _on_data(self, data: bytes, sender: tuple | None = None) -> None:

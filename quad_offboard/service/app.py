@@ -12,6 +12,7 @@ from pathlib import Path
 from quad_offboard.config import ConfigError
 from quad_offboard.link import MavlinkConnection
 from quad_offboard.link.session import AutopilotSession
+from quad_offboard.link.signing import SigningError, key_id, load_key
 from quad_offboard.link.telemetry import TelemetryState
 from quad_offboard.service.runner import (
     EXIT_LINK_LOST,
@@ -71,9 +72,20 @@ async def fly_async(req: FlyRequest, controller_factory=None) -> FlightResult:
     tlog = req.log_dir / "flight.tlog" if req.log_dir else None
     if tlog is not None:  # one flight per --log DIR, like controller_log.csv and fly.log (the writer appends)
         tlog.unlink(missing_ok=True)
+    key = None
+    if req.signing_key_file is not None:
+        try:
+            key = load_key(req.signing_key_file)
+        except SigningError as exc:
+            raise ConfigError(str(exc)) from exc
+        log.info("MAVLink 2 signing on (key %s)%s", key_id(key),
+                 ", unsigned autopilot traffic refused" if req.require_signing else "")
+    elif req.require_signing:
+        raise ConfigError("--require-signing needs --signing-key FILE")
     try:
         conn_cm = MavlinkConnection.open(req.url, source_system=req.source_system, source_component=191,
-                                         tlog_path=tlog, connect_timeout=req.cfg.connect_timeout_s)
+                                         tlog_path=tlog, connect_timeout=req.cfg.connect_timeout_s,
+                                         signing_key=key, require_signing=req.require_signing)
         conn = await conn_cm.__aenter__()
     except ValueError as exc:  # a bad URL or baud rate
         raise ConfigError(f"cannot open {req.url}: {exc}") from exc

@@ -106,6 +106,9 @@ class FlyRequest:
     log_dir: Path | None = None
     dashboard: bool = False
     source_system: int = 1
+    #: MAVLink 2 signing key file (None: no signing) and whether unsigned traffic is refused
+    signing_key_file: Path | None = None
+    require_signing: bool = False
 
     @property
     def duration(self) -> float:
@@ -707,6 +710,13 @@ class FlightRunner:
         try:
             info = await self.session.wait_autopilot(timeout=cfg.connect_timeout_s)
         except TimeoutError as exc:
+            sig = self.conn.signing
+            if sig is not None and sig.rejected:
+                why = ", ".join(f"{n} {reason}" for reason, n in sig.rejected.most_common())
+                raise FlightAbort(EXIT_LINK_LOST, f"no signed autopilot heartbeat on {self.req.url} within "
+                                  f"{cfg.connect_timeout_s:g} s: frames were rejected by signing ({why}); the "
+                                  "autopilot must sign with the same key (quad-sitl --signing-key FILE), or "
+                                  "fly without --require-signing") from exc
             raise FlightAbort(EXIT_LINK_LOST, f"no autopilot heartbeat (component 1) on {self.req.url} "
                               f"within {cfg.connect_timeout_s:g} s: is the autopilot or `quad-sitl` running, "
                               "and is "
