@@ -12,7 +12,7 @@ import sys
 from quad_offboard import __version__
 from quad_offboard.config import ConfigError
 
-COMMANDS = ("design", "simulate", "fly", "demo", "plot", "report", "bench", "keygen")
+COMMANDS = ("design", "simulate", "fly", "demo", "plot", "report", "bench", "keygen", "impair")
 
 
 def build_parser(only: str | None = None) -> argparse.ArgumentParser:

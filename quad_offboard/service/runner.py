@@ -83,7 +83,7 @@ PILOT_KINDS = ("pilot", "signal", "takeover")
 POSITION_ONLY_MASK = 0b0000_1001_1111_1000
 #: Lockstep: wall time without the next tick after which the last answer is sent again (a lost
 #: datagram costs this, not a telemetry timeout); far above a tick's round trip (< 1 ms).
-LOCKSTEP_RESEND_S = 0.05
+LOCKSTEP_RESEND_S = 0.02
 
 
 class FlightAbort(RuntimeError):
@@ -622,16 +622,21 @@ class FlightRunner:
     # --- phases ---------------------------------------------------------------------------------
 
     async def _wait_ticks(self, n: int, timeout: float) -> None:
-        """Wait until the loop has sent *n* more setpoints."""
+        """Wait until the loop has sent *n* more setpoints; stalled = no new one for *timeout* s (a
+        lossy link in lockstep progresses slowly, tick by tick through resends, but progresses)."""
         goal = self.ticks + n
-        deadline = asyncio.get_running_loop().time() + timeout
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + timeout
+        seen = self.ticks
         while self.ticks < goal:
             self.tick_event.clear()
-            left = deadline - asyncio.get_running_loop().time()
+            if self.ticks != seen:
+                seen, deadline = self.ticks, loop.time() + timeout
+            left = deadline - loop.time()
             if left <= 0:
                 sent = self.ticks - goal + n
                 raise FlightAbort(EXIT_LINK_LOST, "setpoint stream stalled: no telemetry ticks from the "
-                                  f"autopilot ({sent} of {n} setpoints sent in {timeout:g} s)")
+                                  f"autopilot for {timeout:g} s ({sent} of {n} setpoints sent)")
             with contextlib.suppress(TimeoutError):
                 await asyncio.wait_for(self.tick_event.wait(), min(left, 0.1))
             if self.stop_event.is_set():
