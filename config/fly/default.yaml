@@ -12,6 +12,10 @@ disarm_after_land: true
 land_timeout_s: 60.0
 connect_timeout_s: 15.0
 confirm_timeout_s: 3.0
+# delay compensation: the state the command will meet, predicted over the measured TIMESYNC round trip
+# with the commands in flight (auto: in real time once the round trip exceeds delay_compensation_min_ms)
+delay_compensation: auto
+delay_compensation_min_ms: 5.0
 takeoff:
   ground_altitude_m: 0.3
   tolerance_m: 0.1

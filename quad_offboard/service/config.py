@@ -58,6 +58,12 @@ class FlyConfig:
     connect_timeout_s: float = 15.0
     #: Handshake confirmation timeout (ACK and heartbeat), s.
     confirm_timeout_s: float = 3.0
+    #: Delay compensation (quad_offboard/control/predictor.py): the controller is given the state its
+    #: command will meet, predicted over the measured TIMESYNC round trip with the commands in flight.
+    #: ``auto``: on in real time once the round trip exceeds delay_compensation_min_ms; ``off``; ``on``.
+    #: Never in lockstep (there the link costs no simulated time).
+    delay_compensation: Literal["auto", "on", "off"] = "auto"
+    delay_compensation_min_ms: float = 5.0
     takeoff: TakeoffConfig = field(default_factory=TakeoffConfig)
     safety: SafetyConfig = field(default_factory=SafetyConfig)
     limits: OutputLimits = field(default_factory=OutputLimits)
@@ -67,6 +73,9 @@ class FlyConfig:
             raise ConfigError(f"rate_hz: must be in [1, 2000] Hz, got {self.rate_hz:g}")
         if not 0 <= self.rt_priority <= 99:
             raise ConfigError(f"rt_priority: must be in 0..99 (0 = ordinary scheduling), got {self.rt_priority}")
+        if not 0.0 <= self.delay_compensation_min_ms <= 1000.0:
+            raise ConfigError("delay_compensation_min_ms: must be in [0, 1000], got "
+                              f"{self.delay_compensation_min_ms:g}")
         if self.telemetry_hz <= 0:
             raise ConfigError(f"telemetry_hz: must be positive, got {self.telemetry_hz:g}")
         if self.prearm_stream_s < 1.0:

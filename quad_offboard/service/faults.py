@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import signal
 import subprocess
 import sys
@@ -73,7 +74,8 @@ def _impair_args(cell: FaultCell, listen: int, to: int, json_path: Path) -> list
     return args
 
 
-def fly_through_impairment(cell: FaultCell, workdir: Path, timeout_s: float = 180.0) -> FaultResult:
+def fly_through_impairment(cell: FaultCell, workdir: Path, timeout_s: float = 180.0,
+                           extra_fly_args: tuple[str, ...] = ()) -> FaultResult:
     """Fly *cell* and return its figures; every process is stopped on every exit."""
     workdir.mkdir(parents=True, exist_ok=True)
     app_port, relay_port = free_udp_port(), free_udp_port()
@@ -94,6 +96,7 @@ def fly_through_impairment(cell: FaultCell, workdir: Path, timeout_s: float = 18
             cmd.append("--lockstep")
         if cell.duration_s is not None:
             cmd += ["--duration", str(cell.duration_s)]
+        cmd += list(extra_fly_args)
         fly = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout_s, stdin=subprocess.DEVNULL)
     finally:
         if sitl is not None:
@@ -113,8 +116,16 @@ def fly_through_impairment(cell: FaultCell, workdir: Path, timeout_s: float = 18
     relay_doc = json.loads((workdir / "impair.json").read_text()) if (workdir / "impair.json").exists() else {}
     ticks = int(doc.get("ticks", 0) or 0)
     rms = doc.get("rms_error_last4s_m")
-    # safe: the scenario completed and was handed back, or a failsafe's hold / land was confirmed
-    ended_safe = bool(doc.get("hand_back_confirmed")) or (doc.get("completed") and fly.returncode == 0)
+    # safe: no crash, and the scenario completed and was handed back, or the vehicle ended in the
+    # autopilot's hold / land / return (the app's hand-back, or the autopilot's own offboard-loss
+    # failsafe when the app's commands could not get through), as the SITL's log says
+    sitl_log = (workdir / "sitl.log").read_text() if (workdir / "sitl.log").exists() else ""
+    modes = re.findall(r"mode \S+ -> (\S+) at sim", sitl_log)
+    final_mode = modes[-1] if modes else None
+    crashed = "Crash detected" in sitl_log
+    ended_safe = not crashed and (bool(doc.get("hand_back_confirmed")) or
+                                  (doc.get("completed") and fly.returncode == 0) or
+                                  final_mode in ("AUTO.LOITER", "AUTO.LAND", "AUTO.RTL", "LOITER", "LAND", "RTL"))
     last = fly.stderr.strip().splitlines()[-1] if fly.stderr.strip() else ""
     return FaultResult(cell=cell, exit_code=fly.returncode,
                        rms_error_last4s_m=rms if isinstance(rms, float) and math.isfinite(rms) else None,

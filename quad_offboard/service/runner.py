@@ -36,6 +36,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from quad_offboard.control.base import Controller, ControlOutput
+from quad_offboard.control.predictor import DelayPredictor
 from quad_offboard.logs.controller_log import TIMING_FIELDS, ControllerLogWriter, FlightRecord
 from quad_offboard.metrics import compute_metrics, metric_spec
 from quad_offboard.scenario import Scenario
@@ -295,6 +296,9 @@ class FlightRunner:
         self._loop_error: BaseException | None = None
         self._closing = False
         self.engaged = False  # armed and in OFFBOARD/GUIDED_NOGPS at some point
+        self.predictor: DelayPredictor | None = None
+        self._rtt_s: float | None = None  # the round trip the predictor uses (None: not compensating)
+        self._rtt_checked = -math.inf
         self._last_tick_us: int | None = None
         self.tick_period_us: int | None = None  # lockstep: the SITL's period T, seen in the tick stamps
         self.state_source: Literal["odometry", "split"] = "split"
@@ -465,7 +469,10 @@ class FlightRunner:
         assert self.controller is not None
         nxt = self._ref_next
         ref = nxt[1] if nxt is not None and nxt[0] == t else self.trajectory.sample(t)
-        out = self.controller.step(t, x[: self.controller.plant.n], ref)
+        x_ctrl = x[: self.controller.plant.n]
+        if self.predictor is not None:
+            x_ctrl = self._predicted(x_ctrl, sample)
+        out = self.controller.step(t, x_ctrl, ref)
         trig = check_command(out.u, out.diagnostics, self.cfg.safety)
         if trig is not None:
             new = self.supervisor.offer(trig, t)
@@ -478,6 +485,8 @@ class FlightRunner:
         sp = make_setpoint(self.cfg.output, out.u, self.params, self.cfg.limits)
         self._send(sp, sample)
         now = asyncio.get_running_loop().time()
+        if self.predictor is not None:
+            self.predictor.sent(now, out.u)
         latency = now - float(sample.time_local)
         self.stats.latency_s.append(latency)
         self.stats.compute_s.append(now - woke_at)
@@ -550,6 +559,25 @@ class FlightRunner:
                 self.gc_guard.tick()
         except asyncio.CancelledError:
             raise
+
+    def _predicted(self, x: np.ndarray, sample) -> np.ndarray:
+        """The state the command about to be sent will meet (control/predictor.py): *x* advanced over
+        the round trip (TIMESYNC, median, refreshed every 0.5 s) plus the sample's age, or *x* itself
+        while the round trip is unknown or below delay_compensation_min_ms (``auto``)."""
+        assert self.predictor is not None
+        now = asyncio.get_running_loop().time()
+        if now - self._rtt_checked >= 0.5:
+            self._rtt_checked = now
+            rtt = self.session.latency.rtt_ms_p50 * 1e-3
+            on = math.isfinite(rtt) and (self.cfg.delay_compensation == "on" or
+                                        rtt * 1e3 >= self.cfg.delay_compensation_min_ms)
+            if on != (self._rtt_s is not None):
+                self.note(logging.INFO, "delay compensation %s (TIMESYNC round trip %.1f ms)",
+                          "on" if on else "off", rtt * 1e3)
+            self._rtt_s = rtt if on else None
+        if self._rtt_s is None:
+            return x
+        return self.predictor.predict(x, now, self._rtt_s + (now - float(sample.time_local)))
 
     def _start_control(self, sample, k: int | None) -> None:
         """Scenario t = 0: reset the controller with the state of this tick."""
@@ -753,6 +781,8 @@ class FlightRunner:
             self.heading_rad = float(x[5])
         self.controller = self.controller_factory(cfg, self.params, self.heading_rad)
         plant_kind = self.controller.plant.kind
+        self.predictor = None if self.req.lockstep or cfg.delay_compensation == "off" else \
+            DelayPredictor(self.params, plant_kind)
         meta = {
             "source": "fly", "scenario": self.req.scenario.name, "controller": cfg.controller,
             "plant_kind": plant_kind, "rate_hz": cfg.rate_hz, "duration_s": self.req.duration,
@@ -840,7 +870,7 @@ class FlightRunner:
         offboard = handshake.in_mode(hb, handshake.offboard_mode(self.flavour), self.flavour)
         if self.session.target is None or (not hb.armed and not offboard):
             return None
-        ok = await handshake.hand_back(self.session, self.flavour, action, self.cfg.confirm_timeout_s)
+        ok = await handshake.hand_back(self.session, self.flavour, action, self._confirm_timeout())
         if ok:
             self.note(logging.INFO, "handed back: %s confirmed in the heartbeat", action)
         else:
@@ -848,6 +878,18 @@ class FlightRunner:
         if not self.req.lockstep:
             self.phase = "idle"  # in lockstep the loop keeps ticking so the autopilot's own mode flies
         return ok
+
+    def _confirm_timeout(self) -> float:
+        """confirm_timeout_s, in lockstep stretched by how much slower than real time the flight ran: the
+        autopilot's heartbeat runs on simulated time, and a lossy lockstep link (every loss costs a resend)
+        can run it at a fraction of real time. At most 10 times longer."""
+        base = self.cfg.confirm_timeout_s
+        if not self.req.lockstep or len(self._control_wall) != 2 or not self.recorder or len(self.recorder) < 2:
+            return base
+        wall = self._control_wall[1] - self._control_wall[0]
+        sim = self.recorder.t[-1] - self.recorder.t[0]
+        speed = sim / wall if wall > 0 else 1.0
+        return base * min(max(1.0 / speed, 1.0), 10.0) if speed > 0 else base
 
     async def land_and_disarm(self) -> None:
         """After a confirmed land: wait for touchdown, then disarm (unless the autopilot did)."""
