@@ -198,3 +198,20 @@ def test_telemetry_over_udp_matches_known_state(kind: str) -> None:
                     await proc.wait()
 
     asyncio.run(asyncio.wait_for(main(), 30))
+
+
+def test_a_reordered_or_duplicated_state_message_never_replaces_a_newer_one() -> None:
+    f = Feed()
+    f.local(5000)
+    f.attitude(5000)
+    newest = f.tel.x_p.copy()
+    f.send(f.enc.local_position_ned_encode(4996, 9.0, 9.0, 9.0, 0, 0, 0))  # late: older than 5000
+    f.send(f.enc.attitude_encode(5000, 1.0, 1.0, 1.0, 0, 0, 0))          # a duplicate stamp
+    np.testing.assert_array_equal(f.tel.x_p, newest)
+    assert f.tel.out_of_order == 2
+    f.local(5004)
+    f.attitude(5004)
+    assert f.tel.last_tick.time_boot_ms == 5004
+    # more than a second back is a reboot, not reordering: taken
+    f.local(50)
+    assert f.tel.vehicle_time_ms == 50 and f.tel.out_of_order == 2

@@ -99,6 +99,10 @@ def quaternion_to_euler(q_wxyz: np.ndarray | list[float]) -> np.ndarray:
     return np.array([roll, pitch, yaw])
 
 
+#: the messages that carry the state (each is taken only if newer than the last of its type)
+STATE_TYPES = frozenset({"LOCAL_POSITION_NED", "ATTITUDE", "ATTITUDE_QUATERNION", "ODOMETRY"})
+
+
 class TelemetryState:
     """Listens to the target's messages and keeps x_p, source ages and the landed state."""
 
@@ -119,6 +123,8 @@ class TelemetryState:
         self.landed_state = "undefined"
         self.counts: Counter = Counter()
         self.rejected: Counter = Counter()
+        #: state messages dropped for arriving after a newer one of their type (reordered, duplicated)
+        self.out_of_order = 0
         self._warned: set = set()
         self.last_tick: TelemetrySample | None = None
         self.ticks = 0
@@ -135,6 +141,8 @@ class TelemetryState:
         """Take one message (called by the session for every message of the target)."""
         mtype = msg.get_type()
         now = time.monotonic() if now is None else now
+        if mtype in STATE_TYPES and self._out_of_order(mtype, msg):
+            return
         if mtype == "LOCAL_POSITION_NED":
             tb = int(msg.time_boot_ms)
             self._position = _Position(tb, now, mtype, np.array([msg.x, msg.y, msg.z], float),
@@ -168,6 +176,20 @@ class TelemetryState:
             self.last_tick = None
         self.vehicle_time_ms = tb if self.vehicle_time_ms is None else max(self.vehicle_time_ms, tb)
         self._check_tick(now)
+
+    def _out_of_order(self, mtype: str, msg: Message) -> bool:
+        """A state message not newer than the last one of its type: a reordered or duplicated datagram
+        (a jittery link delivers them). Dropped, so the newest state is never replaced by an older one,
+        and counted in ``out_of_order``. A jump back of more than a second is an autopilot reboot and is
+        taken (handle() re-bases the vehicle clock)."""
+        last = self._stamps.get(mtype)
+        if last is None:
+            return False
+        tb = int(msg.time_usec // 1000) if mtype == "ODOMETRY" else int(msg.time_boot_ms)
+        if last[0] - 1000 <= tb <= last[0]:
+            self.out_of_order += 1
+            return True
+        return False
 
     def _take_odometry(self, msg: Message, now: float) -> bool:
         frames = (int(msg.frame_id), int(msg.child_frame_id))
