@@ -51,7 +51,9 @@ def cells(quick: bool, controller: str, duration: float) -> list[FaultCell]:
 def row(r: FaultResult) -> str:
     c = r.cell
     mode = "lockstep" if c.lockstep else f"real time, {c.output}"
-    rms = f"{r.rms_error_last4s_m * 1e3:.2f} mm" if r.rms_error_last4s_m is not None else "—"
+    # after a failsafe the "last 4 s" are those before the stop: not a tracking figure
+    rms = f"{r.rms_error_last4s_m * 1e3:.2f} mm" if r.rms_error_last4s_m is not None and r.failsafe is None \
+        else "— (stopped)" if r.failsafe else "—"
     fs = (r.failsafe or "none").split(" -> ")[0]
     safe = "yes" if r.ended_safe else "**no**"
     return f"| {mode} | {c.label} | {rms} | {fs} | {safe} | {r.rows_lost} | {r.exit_code} |"
@@ -69,7 +71,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--controller", default="recommended")
     ap.add_argument("--duration", type=float, default=12.0, help="scenario seconds per flight")
     ap.add_argument("--no-readme", action="store_true", help="do not rewrite the README's table")
+    ap.add_argument("--render", action="store_true",
+                    help="only re-render the table (README, .md) from bench/results/fault_matrix.json")
     args = ap.parse_args(argv)
+    if args.render:
+        doc = json.loads((RESULTS / "fault_matrix.json").read_text())
+        results = [_result_from_dict(c) for c in doc["cells"]]
+        _write(table(results), ROOT / "README.md", args.no_readme)
+        return 0
     results: list[FaultResult] = []
     t0 = time.monotonic()
     with tempfile.TemporaryDirectory(prefix="fault-matrix-") as tmp:
@@ -83,14 +92,24 @@ def main(argv: list[str] | None = None) -> int:
     doc = {"controller": args.controller, "duration_s": args.duration, "wall_s": time.monotonic() - t0,
            "cells": [r.as_dict() for r in results]}
     (RESULTS / "fault_matrix.json").write_text(json.dumps(doc, indent=1, default=str) + "\n")
+    _write(md, ROOT / "README.md", args.no_readme or args.quick)
+    return 0
+
+
+def _write(md: str, readme: Path, skip_readme: bool) -> None:
     (RESULTS / "fault_matrix.md").write_text(md + "\n")
-    readme = ROOT / "README.md"
     text = readme.read_text()
-    if not args.no_readme and not args.quick and MARK_BEGIN in text and MARK_END in text:
+    if not skip_readme and MARK_BEGIN in text and MARK_END in text:
         a, rest = text.split(MARK_BEGIN, 1)
         _, b = rest.split(MARK_END, 1)
         readme.write_text(f"{a}{MARK_BEGIN}\n{md}\n{MARK_END}{b}")
-    return 0
+
+
+def _result_from_dict(d: dict) -> FaultResult:
+    c = dict(d["cell"])
+    c["blackouts"] = tuple(tuple(b) for b in c.get("blackouts", ()))
+    fields = {k: v for k, v in d.items() if k not in ("cell", "label")}
+    return FaultResult(cell=FaultCell(**c), **fields)
 
 
 if __name__ == "__main__":
