@@ -31,18 +31,28 @@ def main() -> int:
     ap.add_argument("--duration", type=float, default=3.0)
     ap.add_argument("--period", type=float, default=0.01)
     ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--go-file", help="start flooding only once this file exists (the test's signal)")
+    ap.add_argument("--spoof", action="store_true",
+                    help="also send state messages under the autopilot's own ids (1/1) with absurd values: "
+                    "NaN, Inf, 1e30, stale and future timestamps (what no check but signing can keep out)")
     args = ap.parse_args()
     rng = random.Random(args.seed)
     buf = _Buf()
     other_autopilot = mavlink.MAVLink(buf, srcSystem=2, srcComponent=1)
     camera = mavlink.MAVLink(buf, srcSystem=1, srcComponent=100)
+    spoofer = mavlink.MAVLink(buf, srcSystem=1, srcComponent=1)
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sock.bind(("127.0.0.1", 0))
     sock.setblocking(False)
     dest = ("127.0.0.1", args.port)
     print(f"PORT {sock.getsockname()[1]}", flush=True)
-    sent = {"random": 0, "truncated": 0, "bad_crc": 0, "foreign_heartbeat": 0, "camera_heartbeat": 0}
-    t_end = time.monotonic() + args.duration
+    if args.go_file:
+        while not os.path.exists(args.go_file):
+            time.sleep(0.005)
+    sent = {"random": 0, "truncated": 0, "bad_crc": 0, "foreign_heartbeat": 0, "camera_heartbeat": 0,
+            "spoofed_state": 0}
+    args.spoofer = spoofer
+    t_end = time.monotonic() + args.duration  # from the go signal
     try:
         received, received_bytes = _flood(args, rng, buf, other_autopilot, camera, sock, dest, sent, t_end)
     except KeyboardInterrupt:  # SIGINT: stop and report (the counters live in _STATE)
@@ -58,8 +68,14 @@ def _flood(args, rng, buf, other_autopilot, camera, sock, dest, sent, t_end) -> 
     k = 0
     while time.monotonic() < t_end:
         k += 1
-        kind = k % 5
-        if kind == 0:
+        kind = k % 6 if args.spoof else k % 5
+        if kind == 5:
+            bad = rng.choice([float("nan"), float("inf"), -float("inf"), 1e30, -1e30])
+            stamp = rng.choice([0, 1, 2**63, rng.getrandbits(40)])  # stale, future, random
+            args.spoofer.odometry_send(stamp, 1, 12, bad, bad, bad, [bad, 0, 0, 0], bad, bad, bad, bad, bad, bad,
+                                       [bad] * 21, [bad] * 21, 0, 0, 0)
+            data, key = buf.frames.pop(), "spoofed_state"
+        elif kind == 0:
             data, key = bytes(rng.getrandbits(8) for _ in range(20)), "random"
         else:
             if kind in (1, 2, 3):

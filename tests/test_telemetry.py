@@ -215,3 +215,13 @@ def test_a_reordered_or_duplicated_state_message_never_replaces_a_newer_one() ->
     # more than a second back is a reboot, not reordering: taken
     f.local(50)
     assert f.tel.vehicle_time_ms == 50 and f.tel.out_of_order == 2
+
+
+def test_a_stamp_far_ahead_of_the_vehicle_clock_is_dropped() -> None:
+    f = Feed()
+    f.local(5000, now=1.0)
+    f.attitude(5000, now=1.0)
+    f.send(f.enc.local_position_ned_encode(2**31, 9.0, 9.0, 9.0, 0, 0, 0), now=1.004)  # forged / corrupted
+    assert f.tel.implausible == 1 and f.tel.vehicle_time_ms == 5000
+    f.local(7000, now=1.1)  # 2 s ahead after 0.1 s: within what a fast lockstep SITL does
+    assert f.tel.implausible == 1 and f.tel.vehicle_time_ms == 7000

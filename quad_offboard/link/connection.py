@@ -10,6 +10,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import math
 import time
 from collections import defaultdict, deque
 from collections.abc import AsyncIterator, Callable, Iterable
@@ -30,6 +31,9 @@ Listener = Callable[[Message], None]
 RATE_WINDOW_S = 2.0
 #: datagram senders remembered with their own parser (beyond it the oldest is forgotten)
 MAX_SENDERS = 16
+#: udpin: the autopilot's ids from a new address move the reply address only after this much silence
+#: from the old one (s)
+PEER_MOVE_AFTER_S = 2.0
 
 
 async def wait_with_timeout(awaitable, timeout: float | None):
@@ -217,6 +221,7 @@ class MavlinkConnection:
         self._parsers: dict[tuple, mavlink.MAVLink] = {}
         #: (sysid, compid) whose valid traffic alone moves the udpin reply address (set on discovery)
         self.peer_identity: tuple[int, int] | None = None
+        self._peer_heard = -math.inf
 
     @classmethod
     @contextlib.asynccontextmanager
@@ -295,6 +300,33 @@ class MavlinkConnection:
         (MAVSDK keeps one remote per system likewise)."""
         self.peer_identity = (int(system), int(component))
 
+    def _accept_from(self, sender: tuple, msg: Message, now: float) -> bool:
+        """udpin: whether a valid message from *sender* is taken, moving the reply address if need be.
+
+        Before discovery any valid MAVLink moves it. Once the autopilot is known, only its
+        (sysid, compid) counts, and only from the address it speaks from: the same ids from another
+        address are taken (and the address moved) only after the autopilot's address has been silent
+        for :data:`PEER_MOVE_AFTER_S` (an autopilot restarted on a new port). Everything else from
+        another address is dropped before any listener sees it: a spoofer must forge the source
+        address too, or have the signing key."""
+        transport = self.transport
+        assert transport is not None
+        ident = self.peer_identity
+        if ident is None:
+            transport.set_peer(sender)
+            self._peer_heard = now
+            return True
+        if sender == transport.peer:
+            if (msg.get_srcSystem(), msg.get_srcComponent()) == ident:
+                self._peer_heard = now
+            return True
+        if (msg.get_srcSystem(), msg.get_srcComponent()) == ident and (
+                transport.peer is None or now - self._peer_heard > PEER_MOVE_AFTER_S):
+            transport.set_peer(sender)
+            self._peer_heard = now
+            return True
+        return False
+
     def _parser_for(self, sender: tuple | None) -> mavlink.MAVLink:
         if sender is None:
             return self.mav
@@ -330,12 +362,9 @@ class MavlinkConnection:
             if msg.get_type() == "BAD_DATA":
                 self.stats.parse_errors += 1
                 continue
-            if sender is not None and self.transport is not None:
-                ident = self.peer_identity
-                if ident is None or (msg.get_srcSystem(), msg.get_srcComponent()) == ident:
-                    self.transport.set_peer(sender)
-                elif sender != self.transport.peer:
-                    self.stats.foreign_rx += 1
+            if sender is not None and self.transport is not None and not self._accept_from(sender, msg, now):
+                self.stats.foreign_rx += 1
+                continue
             self.stats._record_rx(msg, now)
             if self.tlog is not None:
                 self.tlog.write(msg.get_msgbuf(), stamp)

@@ -125,6 +125,8 @@ class TelemetryState:
         self.rejected: Counter = Counter()
         #: state messages dropped for arriving after a newer one of their type (reordered, duplicated)
         self.out_of_order = 0
+        #: state messages dropped for a time stamp far ahead of the vehicle's clock
+        self.implausible = 0
         self._warned: set = set()
         self.last_tick: TelemetrySample | None = None
         self.ticks = 0
@@ -141,7 +143,7 @@ class TelemetryState:
         """Take one message (called by the session for every message of the target)."""
         mtype = msg.get_type()
         now = time.monotonic() if now is None else now
-        if mtype in STATE_TYPES and self._out_of_order(mtype, msg):
+        if mtype in STATE_TYPES and self._out_of_order(mtype, msg, now):
             return
         if mtype == "LOCAL_POSITION_NED":
             tb = int(msg.time_boot_ms)
@@ -177,17 +179,23 @@ class TelemetryState:
         self.vehicle_time_ms = tb if self.vehicle_time_ms is None else max(self.vehicle_time_ms, tb)
         self._check_tick(now)
 
-    def _out_of_order(self, mtype: str, msg: Message) -> bool:
+    def _out_of_order(self, mtype: str, msg: Message, now: float) -> bool:
         """A state message not newer than the last one of its type: a reordered or duplicated datagram
         (a jittery link delivers them). Dropped, so the newest state is never replaced by an older one,
         and counted in ``out_of_order``. A jump back of more than a second is an autopilot reboot and is
-        taken (handle() re-bases the vehicle clock)."""
+        taken (handle() re-bases the vehicle clock). A jump *forward* by far more than the local time
+        since the last one (20 times it, plus a second: a lockstep SITL runs faster than real time) is
+        no autopilot's clock: dropped and counted in ``implausible`` (a corrupted or forged stamp would
+        otherwise end a lockstep scenario at once, its time being the vehicle's)."""
         last = self._stamps.get(mtype)
         if last is None:
             return False
         tb = int(msg.time_usec // 1000) if mtype == "ODOMETRY" else int(msg.time_boot_ms)
         if last[0] - 1000 <= tb <= last[0]:
             self.out_of_order += 1
+            return True
+        if tb - last[0] > 1000.0 + 20e3 * max(now - last[1], 0.0):
+            self.implausible += 1
             return True
         return False
 
