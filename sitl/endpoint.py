@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from quad_offboard.config import ConfigError
-from quad_offboard.link.signing import SigningState
+from quad_offboard.link.signing import SigningState, share
 from quad_offboard.link.signing import enable as enable_signing
 
 #: At most this many datagrams are read per :meth:`Link.read` call, so a flood cannot starve the sim.
@@ -150,7 +150,7 @@ class Link:
                 parser = mavlink.MAVLink(None)
                 parser.robust_parsing = True
                 if self.signing is not None:
-                    enable_signing(parser, b"", self.signing, shared=self.mav.signing)
+                    share(parser, self.mav)
                 peer = self.peers[addr] = Peer(addr=addr, last_heard=now, parser=parser)
             peer.last_heard = now
             try:

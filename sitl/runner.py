@@ -31,8 +31,7 @@ import numpy as np
 from pymavlink import mavftp_op
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from quad_offboard.config import ConfigError
-from quad_offboard.link.signing import SigningError, key_id, load_key
+from quad_offboard.link.signing import key_id, load_key
 from quad_offboard.scenario import Scenario, TruthSpec
 from quad_offboard.vehicle.params import VehicleParams
 from sitl.autopilot import Autopilot
@@ -164,10 +163,7 @@ class Sitl:
         self.links: list[LinkState] = []
         key = None
         if cfg.signing_key_file:
-            try:
-                key = load_key(cfg.signing_key_file)
-            except SigningError as exc:
-                raise ConfigError(str(exc)) from exc
+            key = load_key(cfg.signing_key_file)  # a SigningError is a ConfigError
             log.info("MAVLink 2 signing on (key %s)%s", key_id(key),
                      ": unsigned, wrongly signed and replayed frames rejected" if cfg.require_signing else "")
         self._signing_said: dict[tuple[str, str], float] = {}

@@ -51,10 +51,10 @@ def main() -> int:
             time.sleep(0.005)
     sent = {"random": 0, "truncated": 0, "bad_crc": 0, "foreign_heartbeat": 0, "camera_heartbeat": 0,
             "spoofed_state": 0}
-    args.spoofer = spoofer
     t_end = time.monotonic() + args.duration  # from the go signal
     try:
-        received, received_bytes = _flood(args, rng, buf, other_autopilot, camera, sock, dest, sent, t_end)
+        received, received_bytes = _flood(args, rng, buf, other_autopilot, camera, spoofer, sock, dest, sent,
+                                          t_end)
     except KeyboardInterrupt:  # SIGINT: stop and report (the counters live in _STATE)
         received, received_bytes = _STATE["received"], _STATE["received_bytes"]
     print(json.dumps({"sent": sent, "received": received, "received_bytes": received_bytes}), flush=True)
@@ -64,7 +64,7 @@ def main() -> int:
 _STATE = {"received": 0, "received_bytes": 0}
 
 
-def _flood(args, rng, buf, other_autopilot, camera, sock, dest, sent, t_end) -> tuple[int, int]:
+def _flood(args, rng, buf, other_autopilot, camera, spoofer, sock, dest, sent, t_end) -> tuple[int, int]:
     k = 0
     while time.monotonic() < t_end:
         k += 1
@@ -72,8 +72,8 @@ def _flood(args, rng, buf, other_autopilot, camera, sock, dest, sent, t_end) -> 
         if kind == 5:
             bad = rng.choice([float("nan"), float("inf"), -float("inf"), 1e30, -1e30])
             stamp = rng.choice([0, 1, 2**63, rng.getrandbits(40)])  # stale, future, random
-            args.spoofer.odometry_send(stamp, 1, 12, bad, bad, bad, [bad, 0, 0, 0], bad, bad, bad, bad, bad, bad,
-                                       [bad] * 21, [bad] * 21, 0, 0, 0)
+            spoofer.odometry_send(stamp, 1, 12, bad, bad, bad, [bad, 0, 0, 0], bad, bad, bad, bad, bad, bad,
+                                  [bad] * 21, [bad] * 21, 0, 0, 0)
             data, key = buf.frames.pop(), "spoofed_state"
         elif kind == 0:
             data, key = bytes(rng.getrandbits(8) for _ in range(20)), "random"

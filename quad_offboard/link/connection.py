@@ -19,7 +19,7 @@ from pathlib import Path
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from quad_offboard.link.signing import SigningState
+from quad_offboard.link.signing import SigningState, share
 from quad_offboard.link.signing import enable as enable_signing
 from quad_offboard.link.tlog import TlogWriter
 from quad_offboard.link.transport import LinkUrl, Transport, make_transport, parse_url
@@ -337,7 +337,7 @@ class MavlinkConnection:
             parser = self._parsers[sender] = mavlink.MAVLink(None, self.source_system, self.source_component)
             parser.robust_parsing = True
             if self.signing is not None:  # one signing state per link: a replay from elsewhere is a replay
-                enable_signing(parser, b"", self.signing, shared=self.mav.signing)
+                share(parser, self.mav)
         return parser
 
     def _on_data(self, data: bytes, sender: tuple | None = None) -> None:

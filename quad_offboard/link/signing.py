@@ -28,6 +28,8 @@ from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from quad_offboard.config import ConfigError
+
 #: the signing epoch (2015-01-01T00:00:00Z) in Unix seconds
 EPOCH_2015 = 1420070400
 #: messages a receiver may accept unsigned even when signing is required (the spec names RADIO_STATUS,
@@ -37,8 +39,9 @@ UNSIGNED_ALLOWED = frozenset({109})  # RADIO_STATUS
 NEW_STREAM_WINDOW = 6000 * 1000
 
 
-class SigningError(ValueError):
-    """A signing key file that cannot be used; the message says how to fix it."""
+class SigningError(ConfigError):
+    """A signing key file that cannot be used; the message says how to fix it (a configuration error:
+    the commands report it and exit 2)."""
 
 
 def load_key(path: str | Path) -> bytes:
@@ -121,29 +124,36 @@ def _check_signature(self, msgbuf: bytearray, src_system: int, src_component: in
     return True
 
 
-def enable(mav, key: bytes, state: SigningState, link_id: int = 0, shared=None) -> None:
-    """Sign everything *mav* sends and check what it receives with *key*. *shared*: another parser's
-    ``signing`` object to share (one per link); else *mav*'s own is set up. Unsigned frames are
-    accepted only if signing is not required (or the message is in :data:`UNSIGNED_ALLOWED`)."""
-    if shared is not None:
-        mav.signing = shared
-    else:
-        mav.signing.secret_key = key
-        mav.signing.link_id = int(link_id) & 0xFF
-        mav.signing.timestamp = now_timestamp()
-        mav.signing.sign_outgoing = True
+def enable(mav, key: bytes, state: SigningState, link_id: int = 0) -> None:
+    """Sign everything *mav* sends and check what it receives with *key*. Unsigned frames are accepted
+    only if signing is not required (or the message is in :data:`UNSIGNED_ALLOWED`)."""
+    mav.signing.secret_key = key
+    mav.signing.link_id = int(link_id) & 0xFF
+    mav.signing.timestamp = now_timestamp()
+    mav.signing.sign_outgoing = True
 
-        def allow_unsigned(parser, msg_id: int) -> bool:
-            reason = getattr(parser, "_qo_reason", None) or "unsigned"
-            parser._qo_reason = None
-            if not state.require or (reason == "unsigned" and msg_id in UNSIGNED_ALLOWED):
-                state.accepted_unsigned += 1
-                return True
-            state.rejected[reason] += 1
-            state.rejected_ids[(reason, msg_id)] += 1
-            state.last_reason = reason
-            return False
+    def allow_unsigned(parser, msg_id: int) -> bool:
+        reason = getattr(parser, "_qo_reason", None) or "unsigned"
+        parser._qo_reason = None
+        if not state.require or (reason == "unsigned" and msg_id in UNSIGNED_ALLOWED):
+            state.accepted_unsigned += 1
+            return True
+        state.rejected[reason] += 1
+        state.rejected_ids[(reason, msg_id)] += 1
+        state.last_reason = reason
+        return False
 
-        mav.signing.allow_unsigned_callback = allow_unsigned
+    mav.signing.allow_unsigned_callback = allow_unsigned
+    _check_first(mav)
+
+
+def share(parser, source) -> None:
+    """*parser* checks with *source*'s signing state (one per link: a frame replayed from another
+    sender address meets the same stream timestamps)."""
+    parser.signing = source.signing
+    _check_first(parser)
+
+
+def _check_first(mav) -> None:
     mav._qo_reason = None
     mav.check_signature = types.MethodType(_check_signature, mav)

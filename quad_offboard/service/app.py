@@ -12,7 +12,7 @@ from pathlib import Path
 from quad_offboard.config import ConfigError
 from quad_offboard.link import MavlinkConnection
 from quad_offboard.link.session import AutopilotSession
-from quad_offboard.link.signing import SigningError, key_id, load_key
+from quad_offboard.link.signing import key_id, load_key
 from quad_offboard.link.telemetry import TelemetryState
 from quad_offboard.service.runner import (
     EXIT_LINK_LOST,
@@ -74,10 +74,7 @@ async def fly_async(req: FlyRequest, controller_factory=None) -> FlightResult:
         tlog.unlink(missing_ok=True)
     key = None
     if req.signing_key_file is not None:
-        try:
-            key = load_key(req.signing_key_file)
-        except SigningError as exc:
-            raise ConfigError(str(exc)) from exc
+        key = load_key(req.signing_key_file)  # a SigningError is a ConfigError: exit 2 with the reason
         log.info("MAVLink 2 signing on (key %s)%s", key_id(key),
                  ", unsigned autopilot traffic refused" if req.require_signing else "")
     elif req.require_signing:

@@ -402,15 +402,11 @@ class FlightRunner:
         In lockstep the safe setpoint still answers each tick (the SITL's clock needs an answer; an
         autopilot ignores offboard setpoints outside the offboard mode)."""
         now = hb.mode if hb.armed else f"{hb.mode}, disarmed"
-        trig = Trigger("takeover", f"the autopilot left {offboard_name} (now {now}): the pilot, a ground "
-                       "station or the autopilot's own failsafe has the vehicle", "release")
-        self.stop_reason = trig
-        self.stop_code = EXIT_TAKEOVER
-        self.failsafe_time_unix = time.time()
-        self.phase = "stream" if self.req.lockstep else "idle"
-        self.note(logging.WARNING, "stop: %s; adaptation frozen, not commanding, not re-engaging",
-                  trig.describe())
-        self.stop_event.set()
+        self.request_stop(Trigger("takeover", f"the autopilot left {offboard_name} (now {now}): the pilot, a "
+                                  "ground station or the autopilot's own failsafe has the vehicle", "release"),
+                          EXIT_TAKEOVER)
+        self.phase = "stream" if self.req.lockstep else "idle"  # not even the safe setpoint in real time
+        self.note(logging.WARNING, "adaptation frozen, not commanding, not re-engaging")
 
     def _stamp(self, sample) -> tuple[int, int]:
         """(time_boot_ms, time_usec) to stamp a setpoint with: the tick's own stamps (lockstep)."""
