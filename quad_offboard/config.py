@@ -162,3 +162,8 @@ def build_dataclass(cls: type[T], data: Mapping[str, Any], where: str = "") -> T
         if isinstance(exc, ConfigError):
             raise
         raise ConfigError(f"{where or cls.__name__}: {exc}") from exc
+
+
+def config_names(kind: str) -> list[str]:
+    """The names of the bundled configurations of *kind* (``scenarios``, ``vehicles``, ...), sorted."""
+    return sorted(q.stem for q in (CONFIG_ROOT / kind).glob("*.yaml"))

@@ -218,3 +218,31 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
         return build_dataclass(Scenario, data)
     except ConfigError as exc:
         raise ConfigError(f"{path}: {exc}") from exc
+
+
+#: the largest fingerprint: 24 bits, an integer a float32 (PARAM_VALUE.param_value) holds exactly
+FINGERPRINT_BITS = 24
+
+
+def scenario_fingerprint(scenario: Scenario) -> int:
+    """A 24-bit fingerprint (1 .. 2^24 - 1) of everything a scenario says but its name and description.
+
+    The SITL publishes it as the read-only parameter ``SITL_SCEN_ID`` (0: no scenario) and ``fly`` compares
+    it with its own before it engages: a flight against a SITL that runs another scenario (other truth,
+    events or start point) would otherwise fly, and report figures of a run that never happened."""
+    import dataclasses
+    import hashlib
+    import json
+
+    def plain(v: Any) -> Any:
+        if isinstance(v, np.ndarray):
+            return v.tolist()
+        if isinstance(v, float):
+            return repr(v)  # exact: 0.1 and 0.1000000001 differ
+        return str(v)
+
+    fields = dataclasses.asdict(scenario)
+    del fields["name"], fields["description"]  # a copy under another name is the same flight
+    text = json.dumps(fields, sort_keys=True, default=plain)
+    digest = int(hashlib.sha256(text.encode()).hexdigest(), 16)
+    return digest % ((1 << FINGERPRINT_BITS) - 1) + 1

@@ -50,7 +50,8 @@ class ParamSpec:
 
 def _common_specs(hover_throttle_truth: float, rotor_min: float, rotor_max: float, motor_tau_s: float,
                   thrust_max_n: float, roll_torque_max: float, yaw_torque_max: float,
-                  lockstep_period_s: float, sysid: int, sysid_name: str) -> list[ParamSpec]:
+                  lockstep_period_s: float, sysid: int, sysid_name: str, scenario_id: int = 0
+                  ) -> list[ParamSpec]:
     """Parameters shared by both flavours (the SITL's own, prefix SITL_)."""
     return [
         ParamSpec("lockstep_period_s", "SITL_LOCKSTEP_T", lockstep_period_s,
@@ -78,6 +79,9 @@ def _common_specs(hover_throttle_truth: float, rotor_min: float, rotor_max: floa
                   "true hover thrust of the simulated plant (0..1)", readonly=True),
         ParamSpec("sysid", sysid_name, sysid, "MAVLink system id",
                   integer=True, readonly=True),
+        ParamSpec("scenario_id", "SITL_SCEN_ID", scenario_id,
+                  "fingerprint of the scenario the SITL runs (quad_offboard.scenario.scenario_fingerprint; "
+                  "0: none); fly compares it with its own before engaging", integer=True, readonly=True),
     ]
 
 

@@ -32,7 +32,7 @@ from pymavlink import mavftp_op
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from quad_offboard.link.signing import key_id, load_key
-from quad_offboard.scenario import Scenario, TruthSpec
+from quad_offboard.scenario import Scenario, TruthSpec, scenario_fingerprint
 from quad_offboard.vehicle.params import VehicleParams
 from sitl.autopilot import Autopilot
 from sitl.blackbox import BlackBox, Sample
@@ -150,7 +150,8 @@ class Sitl:
                       motor_tau_s=physics.motor_tau_s, thrust_max_n=estimated.thrust_max_n,
                       roll_torque_max=estimated.roll_torque_max_nm,
                       yaw_torque_max=estimated.yaw_torque_max_nm,
-                      lockstep_period_s=cfg.lockstep.period_s, sysid=cfg.system_id)
+                      lockstep_period_s=cfg.lockstep.period_s, sysid=cfg.system_id,
+                      scenario_id=scenario_fingerprint(scenario) if scenario is not None else 0)
         specs = px4_specs(estimated.hover_throttle, **common) if cfg.flavour == "px4" else \
             ardupilot_specs(estimated.hover_throttle, **common)
         self.params = ParamTable(specs, cfg.flavour)

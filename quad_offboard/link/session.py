@@ -12,6 +12,7 @@ import asyncio
 import contextlib
 import logging
 import math
+import struct
 import time
 from collections import deque
 from collections.abc import Callable
@@ -24,6 +25,11 @@ from pymavlink.dialects.v20 import common as mavlink
 from quad_offboard.link.connection import Listener, MavlinkConnection, Message, wait_with_timeout
 
 log = logging.getLogger(__name__)
+
+#: PARAM_VALUE types PX4 encodes bytewise (the integer's bytes in the float field)
+INTEGER_PARAM_TYPES = frozenset({mavlink.MAV_PARAM_TYPE_INT8, mavlink.MAV_PARAM_TYPE_UINT8,
+                                 mavlink.MAV_PARAM_TYPE_INT16, mavlink.MAV_PARAM_TYPE_UINT16,
+                                 mavlink.MAV_PARAM_TYPE_INT32, mavlink.MAV_PARAM_TYPE_UINT32})
 
 AUTOPILOT_COMPONENT = mavlink.MAV_COMP_ID_AUTOPILOT1
 
@@ -299,6 +305,36 @@ class AutopilotSession:
     async def request_message(self, msg_id: int, *params: float, **kw: float) -> int:
         """MAV_CMD_REQUEST_MESSAGE (the message itself arrives like any other)."""
         return await self.command_long(mavlink.MAV_CMD_REQUEST_MESSAGE, msg_id, *params, **kw)
+
+    async def read_param(self, name: str, timeout: float = 0.3, retries: int = 2) -> float | None:
+        """PARAM_REQUEST_READ of *name*; its PARAM_VALUE decoded (an INT32 from PX4 carries the
+        integer's bytes in the float, ArduPilot casts), or None if the autopilot does not answer (no
+        such parameter: PX4 and ArduPilot stay silent)."""
+        if self.target is None:
+            raise RuntimeError("no autopilot yet: await session.wait_autopilot() first")
+        loop = asyncio.get_running_loop()
+        fut: asyncio.Future = loop.create_future()
+
+        def on_value(msg: Message) -> None:
+            if msg.get_type() == "PARAM_VALUE" and msg.param_id == name and not fut.done():
+                fut.set_result(msg)
+
+        remove = self.add_listener(on_value)
+        try:
+            for _ in range(max(1, retries)):
+                self.conn.send(self.conn.mav.param_request_read_encode(
+                    self.target.system, self.target.component, name.encode(), -1))
+                try:
+                    msg = await wait_with_timeout(asyncio.shield(fut), timeout)
+                except TimeoutError:
+                    continue
+                if msg.param_type in INTEGER_PARAM_TYPES and self.target.flavour == "px4":
+                    return float(struct.unpack("<i", struct.pack("<f", msg.param_value))[0])
+                return float(msg.param_value)
+            return None
+        finally:
+            remove()
+            fut.cancel()
 
     # ------------------------------------------------------------ timesync
     def _send_timesync(self) -> None:

@@ -49,6 +49,7 @@ from quad_offboard.service.outputs import (
     hover_setpoint,
     make_setpoint,
 )
+from quad_offboard.service.scenario_check import check_sitl_scenario
 from quad_offboard.service.supervisor import (
     Supervisor,
     Trigger,
@@ -760,6 +761,9 @@ class FlightRunner:
                               "--output rates (SET_ATTITUDE_TARGET in GUIDED_NOGPS)")
         self.note(logging.INFO, "autopilot %d/%d (%s) on %s", info.system, info.component, self.flavour,
                   self.req.url)
+        mismatch = await check_sitl_scenario(self.session, self.req.scenario)
+        if mismatch is not None:
+            raise FlightAbort(EXIT_CONFIG, mismatch)
         await self._request_streams()
         deadline = asyncio.get_running_loop().time() + cfg.connect_timeout_s
         while self.telemetry.sample() is None or self.telemetry.x_p is None:
