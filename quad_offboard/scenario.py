@@ -108,6 +108,32 @@ class Event:
 
 
 @dataclass(frozen=True)
+class EstimatorReset:
+    """At scenario time ``t_s`` the autopilot's estimator resets its local frame (a new GPS or vision
+    fix, a heading alignment): what it reports jumps by ``shift_m`` (NED, m) and turns by ``yaw_deg``
+    about the local origin while the vehicle itself does not move (:mod:`quad_offboard.vehicle.frames`).
+    Only the bundled SITL enacts it (its ODOMETRY's reset_counter counts it); ``simulate``'s controller
+    reads the truth, which no reset moves, so there it changes nothing."""
+
+    t_s: float
+    shift_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    yaw_deg: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not self.t_s >= 0.0 or len(self.shift_m) != 3:
+            raise ConfigError(f"estimator_resets at t={self.t_s}: needs t_s >= 0 and shift_m [dx, dy, dz]")
+
+    @property
+    def shift(self):
+        """The frame jump as a :class:`quad_offboard.vehicle.frames.FrameShift`."""
+        import math
+
+        from quad_offboard.vehicle.frames import FrameShift
+
+        return FrameShift(math.radians(self.yaw_deg), tuple(float(v) for v in self.shift_m), 1)
+
+
+@dataclass(frozen=True)
 class Disturbance:
     """What the scripted events impose at one instant."""
 
@@ -184,6 +210,7 @@ class Scenario:
     initial_state: InitialState = field(default_factory=InitialState)
     reference: dict[str, Any] = field(default_factory=lambda: {"type": "hover"})
     events: tuple[Event, ...] = ()
+    estimator_resets: tuple[EstimatorReset, ...] = ()
 
     def __post_init__(self) -> None:
         if self.duration_s <= 0:

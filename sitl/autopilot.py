@@ -503,6 +503,10 @@ class Autopilot:
             self.battery = 1.0
         self._battery_t = now
         self.now = now
+        if self._meas is not None and meas.reset_counter != self._meas.reset_counter:
+            # the estimator reset its frame: a held position of the old frame would send the vehicle
+            # the jump's distance away; hold where the vehicle is, in the new frame
+            self._hold = None
         self._meas = meas
         self._landed = landed
         if crashed and not self.crashed:

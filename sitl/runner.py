@@ -202,7 +202,8 @@ class Sitl:
         """The truth vehicle as at start: on the ground at home, or held at the scenario's start point."""
         sc = self.scenario
         truth = sc.truth if sc is not None else TruthSpec()
-        vehicle = TruthVehicle(estimated, truth, self.cfg.physics_config(), events=sc.events if sc else ())
+        vehicle = TruthVehicle(estimated, truth, self.cfg.physics_config(), events=sc.events if sc else (),
+                               estimator_resets=sc.estimator_resets if sc else ())
         if sc is not None:
             x0 = sc.initial_state.as_state()
             x0[0:3] += sc.origin_local_ned

@@ -160,7 +160,8 @@ def odometry(mav: mavlink.MAVLink, s: Snapshot) -> mavlink.MAVLink_message:
     return mav.odometry_encode(s.time_us, M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_BODY_FRD,
                                m.position[0], m.position[1], m.position[2], list(m.q),
                                v_body[0], v_body[1], v_body[2], m.body_rates[0], m.body_rates[1],
-                               m.body_rates[2], nan21, nan21, 0, M.MAV_ESTIMATOR_TYPE_NAIVE, 100)
+                               m.body_rates[2], nan21, nan21, m.reset_counter % 256,
+                               M.MAV_ESTIMATOR_TYPE_NAIVE, 100)
 
 
 def _lat_lon(s: Snapshot) -> tuple[float, float]:

@@ -37,9 +37,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from quad_offboard.config import ConfigError, build_dataclass
-from quad_offboard.scenario import Disturbance, Event, TruthSpec, disturbance_at
+from quad_offboard.scenario import Disturbance, EstimatorReset, Event, TruthSpec, disturbance_at
 from quad_offboard.vehicle import VehicleParams, euler_rates_to_body_rates, rotation_matrix
 from quad_offboard.vehicle.environment import DragConfig, DrydenWind, NoiseConfig, WindConfig
+from quad_offboard.vehicle.frames import FrameShift
 from quad_offboard.vehicle.truth import (
     OUT_ACCEL,
     OUT_U,
@@ -163,6 +164,8 @@ class Measurement:
     accel: np.ndarray
     rotor_speeds: np.ndarray
     landed: bool
+    #: estimator frame resets so far (ODOMETRY.reset_counter, as PX4 counts them)
+    reset_counter: int = 0
 
 
 def euler_to_quaternion(euler: np.ndarray) -> np.ndarray:
@@ -186,7 +189,7 @@ class TruthVehicle:
 
     def __init__(self, estimated: VehicleParams, truth: TruthSpec | None = None,
                  config: SitlPhysicsConfig | None = None, events: tuple[Event, ...] | list[Event] = (),
-                 seed: int | None = None) -> None:
+                 seed: int | None = None, estimator_resets: tuple[EstimatorReset, ...] = ()) -> None:
         truth = truth or TruthSpec()
         # a scenario's truth options (motor lag, drag, wind, noise, delay, seed) replace the physics ones
         self.config = with_truth_options(config or SitlPhysicsConfig(), truth)
@@ -194,6 +197,12 @@ class TruthVehicle:
         #: the true plant (eq. 5 parameters)
         self.params = estimated.scaled(truth.mass_scale, truth.inertia_scale)
         self.events = tuple(events)
+        #: the estimator's frame resets, in scenario time order, with the composed shift from each on
+        self._frames: list[tuple[float, FrameShift]] = []
+        shift = FrameShift()
+        for r in sorted(estimator_resets, key=lambda r: r.t_s):
+            shift = shift.then(r.shift)
+            self._frames.append((r.t_s, shift))
         # independent streams for the wind and the sensor noise: how often telemetry is read must not
         # change the wind the vehicle flies through
         wind_seed, noise_seed = np.random.SeedSequence(self.config.seed if seed is None else seed).spawn(2)
@@ -393,16 +402,31 @@ class TruthVehicle:
         return (self.t, self.x.copy(), self.rotor_speeds.copy(), self._accel_ned.copy(),
                 self.landed or self.held)
 
+    def _frame_at(self, t: float) -> FrameShift | None:
+        """The estimator's frame shift at sim time *t* (None before the first reset)."""
+        if not self._frames or self.events_t0 is None:
+            return None
+        shift = None
+        for t_s, s in self._frames:
+            if t - self.events_t0 >= t_s - 1e-9:
+                shift = s
+        return shift
+
     def _measurement_of(self, snap: tuple) -> Measurement:
         t, x, rotor_speeds, accel_ned, landed = snap
         R = rotation_matrix(x[3], x[4], x[5])
         accel = R.T @ (accel_ned - self.params.g * GRAVITY_NED)
+        body_rates = euler_rates_to_body_rates(x[3], x[4], x[9:12])
+        shift = self._frame_at(t)
+        if shift is not None:  # the estimate in the reset frame; the body-frame quantities are unchanged
+            x = shift.to_autopilot(x)
         # the state's angles are continuous (psi keeps counting turns); telemetry wraps to (-pi, pi]
         euler = np.array([_wrap_pi(x[3]), x[4], _wrap_pi(x[5])])
         return Measurement(
             time_s=t, position=x[0:3], velocity=x[6:9], euler=euler,
-            q=euler_to_quaternion(x[3:6]), body_rates=euler_rates_to_body_rates(x[3], x[4], x[9:12]),
+            q=euler_to_quaternion(x[3:6]), body_rates=body_rates,
             accel=accel, rotor_speeds=rotor_speeds, landed=landed,
+            reset_counter=0 if shift is None else shift.count,
         )
 
     def truth(self) -> Measurement:

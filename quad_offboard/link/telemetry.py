@@ -57,6 +57,8 @@ class TelemetrySample:
     position_time_boot_ms: int
     attitude_time_boot_ms: int
     time_local: float
+    #: the estimator's frame resets so far (ODOMETRY.reset_counter); None from sources that do not count
+    reset_counter: int | None = None
 
     @property
     def complete_tick(self) -> bool:
@@ -71,6 +73,7 @@ class _Position:
     source: str
     pos: np.ndarray
     vel: np.ndarray
+    reset_counter: int | None = None
 
 
 @dataclass(frozen=True)
@@ -143,7 +146,7 @@ class TelemetryState:
         """Take one message (called by the session for every message of the target)."""
         mtype = msg.get_type()
         now = time.monotonic() if now is None else now
-        if mtype in STATE_TYPES and self._out_of_order(mtype, msg, now):
+        if mtype in STATE_TYPES and (self._absurd(mtype, msg) or self._out_of_order(mtype, msg, now)):
             return
         if mtype == "LOCAL_POSITION_NED":
             tb = int(msg.time_boot_ms)
@@ -179,6 +182,34 @@ class TelemetryState:
         self.vehicle_time_ms = tb if self.vehicle_time_ms is None else max(self.vehicle_time_ms, tb)
         self._check_tick(now)
 
+    def _absurd(self, mtype: str, msg: Message) -> bool:
+        """A state message with a non-finite value, or one no flying vehicle has (a corrupted frame with
+        a valid CRC, a forged or buggy sender): dropped and counted in ``rejected``, so one bad datagram
+        costs one sample, not the flight (a stream of them starves the state: the telemetry watchdog
+        then fails safe). Limits: positions within 1000 km, speeds 1 km/s, angles and rates 100 rad(/s),
+        a quaternion of norm 0.5-2."""
+        if mtype in ("LOCAL_POSITION_NED", "ODOMETRY"):
+            values = (msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz)
+            bounds = (1e6, 1e6, 1e6, 1e3, 1e3, 1e3)
+        else:
+            values, bounds = (), ()
+        if mtype == "ATTITUDE":
+            values = (msg.roll, msg.pitch, msg.yaw, msg.rollspeed, msg.pitchspeed, msg.yawspeed)
+            bounds = (100.0,) * 6
+        elif mtype in ("ATTITUDE_QUATERNION", "ODOMETRY"):
+            q = (msg.q1, msg.q2, msg.q3, msg.q4) if mtype == "ATTITUDE_QUATERNION" else tuple(msg.q)
+            values = values + (*q, msg.rollspeed, msg.pitchspeed, msg.yawspeed)
+            bounds = bounds + (2.0,) * 4 + (100.0,) * 3
+            norm = math.sqrt(sum(v * v for v in q)) if all(math.isfinite(v) for v in q) else math.nan
+            if not 0.5 <= norm <= 2.0:
+                self.rejected[f"{mtype} bad quaternion"] += 1
+                return True
+        for v, b in zip(values, bounds):
+            if not (math.isfinite(v) and abs(v) <= b):
+                self.rejected[f"{mtype} {'non-finite' if not math.isfinite(v) else 'absurd'} value"] += 1
+                return True
+        return False
+
     def _out_of_order(self, mtype: str, msg: Message, now: float) -> bool:
         """A state message not newer than the last one of its type: a reordered or duplicated datagram
         (a jittery link delivers them). Dropped, so the newest state is never replaced by an older one,
@@ -213,7 +244,8 @@ class TelemetryState:
         vel = np.array([msg.vx, msg.vy, msg.vz], float)
         if frames[1] == mavlink.MAV_FRAME_BODY_FRD:
             vel = rotation_matrix(*euler) @ vel  # eq. 1: body -> inertial
-        self._position = _Position(tb, now, "ODOMETRY", np.array([msg.x, msg.y, msg.z], float), vel)
+        self._position = _Position(tb, now, "ODOMETRY", np.array([msg.x, msg.y, msg.z], float), vel,
+                                   int(msg.reset_counter))
         self._attitude = _Attitude(tb, now, "ODOMETRY", euler,
                                    np.array([msg.rollspeed, msg.pitchspeed, msg.yawspeed], float))
         return True
@@ -245,7 +277,8 @@ class TelemetryState:
         x_p = np.concatenate([pos.pos, att.euler, pos.vel, euler_rates])
         x_p.flags.writeable = False  # shared by every caller until the next message
         self._sample = TelemetrySample(x_p, att.body_rates.copy(), max(pos.time_boot_ms, att.time_boot_ms),
-                                       pos.time_boot_ms, att.time_boot_ms, max(pos.time_local, att.time_local))
+                                       pos.time_boot_ms, att.time_boot_ms, max(pos.time_local, att.time_local),
+                                       pos.reset_counter)
         return self._sample
 
     @property

@@ -64,6 +64,10 @@ class FlyConfig:
     #: Never in lockstep (there the link costs no simulated time).
     delay_compensation: Literal["auto", "on", "off"] = "auto"
     delay_compensation_min_ms: float = 5.0
+    #: An estimator frame reset (ODOMETRY reset_counter, or a jump the reported velocities cannot explain)
+    #: is taken out of the state the controller sees (``rebase``, quad_offboard/service/estimator.py), or
+    #: flown as it comes (``ignore``: the jump becomes a tracking error).
+    estimator_reset: Literal["rebase", "ignore"] = "rebase"
     takeoff: TakeoffConfig = field(default_factory=TakeoffConfig)
     safety: SafetyConfig = field(default_factory=SafetyConfig)
     limits: OutputLimits = field(default_factory=OutputLimits)

@@ -42,6 +42,7 @@ from quad_offboard.metrics import compute_metrics, metric_spec
 from quad_offboard.scenario import Scenario
 from quad_offboard.service import handshake
 from quad_offboard.service.config import FlyConfig
+from quad_offboard.service.estimator import EstimatorFrame
 from quad_offboard.service.outputs import (
     NonFiniteSetpoint,
     Setpoint,
@@ -231,6 +232,10 @@ class FlightResult:
     link_latency_ms: dict[str, float] = field(default_factory=dict)
     hand_back_confirmed: bool | None = None
     completed: bool = False
+    #: what the link and the telemetry refused during the flight, by reason (docs/fly.md)
+    rejected: dict[str, int] = field(default_factory=dict)
+    #: estimator frame resets taken out of the controller's state
+    estimator_resets: int = 0
 
 
 def position_in_scenario(x_local: np.ndarray, scenario: Scenario) -> np.ndarray:
@@ -298,6 +303,8 @@ class FlightRunner:
         self._closing = False
         self.engaged = False  # armed and in OFFBOARD/GUIDED_NOGPS at some point
         self.predictor: DelayPredictor | None = None
+        #: the estimator's frame resets since scenario t = 0, taken out of the controller's state
+        self.estimator_frame = EstimatorFrame()
         self._rtt_s: float | None = None  # the round trip the predictor uses (None: not compensating)
         self._rtt_checked = -math.inf
         self._last_tick_us: int | None = None
@@ -449,7 +456,7 @@ class FlightRunner:
         return self._stamp(sample)[1]
 
     def _control_tick(self, sample, k: int | None, woke_at: float) -> None:
-        x_local = np.asarray(sample.x_p, float)
+        x_local = self._rebased(sample)
         t = self._scenario_time(sample, k)
         if t > self.req.duration + 0.5 * self.period_s:  # ticks t = 0, T, ..., duration, as simulate
             self.phase = "stream"
@@ -576,9 +583,20 @@ class FlightRunner:
             return x
         return self.predictor.predict(x, now, self._rtt_s + (now - float(sample.time_local)))
 
+    def _rebased(self, sample) -> np.ndarray:
+        """The sample's state in the frame the controller started in (service/estimator.py)."""
+        x = np.asarray(sample.x_p, float)
+        if self.cfg.estimator_reset == "ignore":
+            return x
+        x, event = self.estimator_frame.observe(x, sample.time_boot_ms * 1e-3, sample.reset_counter)
+        if event is not None:
+            self.note(logging.WARNING, "%s", event.describe())
+        return x
+
     def _start_control(self, sample, k: int | None) -> None:
         """Scenario t = 0: reset the controller with the state of this tick."""
-        x = position_in_scenario(np.asarray(sample.x_p, float), self.req.scenario)
+        self.estimator_frame = EstimatorFrame()
+        x = position_in_scenario(self._rebased(sample), self.req.scenario)
         if self.req.lockstep:
             self.t0_usec = self._tick_usec(sample)
         else:
@@ -938,7 +956,25 @@ class FlightRunner:
             failsafe_time_unix=self.failsafe_time_unix, stopped_by=stopped_by, timing=timing,
             link_latency_ms={"timesync_latency_ms_p50": lat.latency_ms_p50,
                              "timesync_latency_ms_p99": lat.latency_ms_p99},
-            hand_back_confirmed=confirmed, completed=self.control_done.is_set() and self.stop_reason is None)
+            hand_back_confirmed=confirmed, completed=self.control_done.is_set() and self.stop_reason is None,
+            rejected=self.rejected_counts(), estimator_resets=len(self.estimator_frame.events))
+
+    def rejected_counts(self) -> dict[str, int]:
+        """Everything refused on the way in, by reason: undecodable bytes (bad CRC, truncated, garbage),
+        valid frames from another address or another system, state messages out of order, with a time
+        stamp far ahead, or with non-finite or absurd values, frames refused by signing."""
+        st = self.conn.stats
+        out = {"undecodable": st.parse_errors, "other_address": st.foreign_rx,
+               "other_system": sum(self.session.ignored.values()),
+               "state_out_of_order": self.telemetry.out_of_order,
+               "state_time_implausible": self.telemetry.implausible}
+        for reason, n in self.telemetry.rejected.items():
+            out[f"state {reason}" if isinstance(reason, str) else f"ODOMETRY frames {reason}"] = n
+        sig = self.conn.signing
+        if sig is not None:
+            for reason, n in sig.rejected.items():
+                out[f"signing: {reason}"] = n
+        return {k: int(v) for k, v in out.items()}
 
     async def run(self) -> FlightResult:
         """prepare -> engage -> fly -> hand back (-> land, disarm); every exit hands the vehicle back."""
@@ -1076,6 +1112,8 @@ def result_json(result: FlightResult, req: FlyRequest) -> dict[str, Any]:
         "ticks": len(result.record) if result.record is not None else 0,
         "timing": {k: clean(v) for k, v in result.timing.items()},
         "link_latency": {k: clean(v) for k, v in result.link_latency_ms.items()},
+        "rejected": dict(result.rejected),
+        "estimator_resets": result.estimator_resets,
     })
     return doc
 
