@@ -209,12 +209,15 @@ def test_a_reordered_or_duplicated_state_message_never_replaces_a_newer_one() ->
     f.send(f.enc.attitude_encode(5000, 1.0, 1.0, 1.0, 0, 0, 0))          # a duplicate stamp
     np.testing.assert_array_equal(f.tel.x_p, newest)
     assert f.tel.out_of_order == 2
-    f.local(5004)
-    f.attitude(5004)
+    f.local(5004, now=10.0)
+    f.attitude(5004, now=10.0)
     assert f.tel.last_tick.time_boot_ms == 5004
-    # more than a second back is a reboot, not reordering: taken
-    f.local(50)
-    assert f.tel.vehicle_time_ms == 50 and f.tel.out_of_order == 2
+    # more than a second back in the middle of a live stream is a replay: dropped
+    f.local(50, now=10.004)
+    assert f.tel.vehicle_time_ms == 5004 and f.tel.out_of_order == 3
+    # after half a second of silence it is the autopilot rebooted: taken, the clock re-based
+    f.local(50, now=10.6)
+    assert f.tel.vehicle_time_ms == 50 and f.tel.out_of_order == 3
 
 
 def test_a_stamp_far_ahead_of_the_vehicle_clock_is_dropped() -> None:

@@ -35,6 +35,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    "(repeatable)")
     p.add_argument("--direction", choices=("both", "up", "down"), default="both",
                    help="impair app->autopilot (up), autopilot->app (down) or both")
+    p.add_argument("--hostile", type=float, default=0.0, metavar="N",
+                   help="fuzz the app: N hostile datagrams (garbage, bad CRC, truncated and oversized frames, "
+                   "NaN/Inf/1e30 state, stale and future stamps, other systems, a second autopilot) after each "
+                   "autopilot datagram, from the autopilot's address; every setpoint sent back is checked finite")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds (default: until SIGINT)")
     p.add_argument("--json", metavar="FILE", help="write the counters as JSON at exit (- = stdout)")
@@ -48,7 +52,8 @@ def run(args: argparse.Namespace) -> int:
         print(f"quad-offboard impair: {exc}", file=sys.stderr)
         return 2
     spec = ImpairmentSpec(up=imp if args.direction in ("both", "up") else Impairment(),
-                          down=imp if args.direction in ("both", "down") else Impairment(), seed=args.seed)
+                          down=imp if args.direction in ("both", "down") else Impairment(), seed=args.seed,
+                          hostile_per_datagram=args.hostile)
     return asyncio.run(_serve(args, spec))
 
 
@@ -68,7 +73,11 @@ async def _serve(args: argparse.Namespace, spec: ImpairmentSpec) -> int:
     except OSError as exc:
         print(f"quad-offboard impair: cannot bind 127.0.0.1:{args.listen}: {exc.strerror or exc}", file=sys.stderr)
         return 2
-    doc = {k: vars(v) for k, v in relay.stats.items()}
+    doc: dict = {k: vars(v) for k, v in relay.stats.items()}
+    if relay.hostile is not None:
+        doc["hostile_sent"] = dict(relay.hostile.sent)
+        doc["setpoints_checked"] = relay.setpoints_checked
+        doc["nonfinite_setpoints"] = relay.nonfinite_setpoints
     text = json.dumps(doc)
     if args.json == "-":
         print(text, flush=True)

@@ -26,6 +26,10 @@ import random
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
+from pymavlink.dialects.v20 import common as mavlink
+
+from quad_offboard.link.hostile import HostileFrames, VehicleClock, setpoint_is_finite
+
 log = logging.getLogger(__name__)
 
 
@@ -123,6 +127,14 @@ class ImpairmentSpec:
     up: Impairment = field(default_factory=Impairment)
     down: Impairment = field(default_factory=Impairment)
     seed: int = 0
+    #: hostile datagrams (quad_offboard/link/hostile.py) injected towards the app after each datagram of
+    #: the autopilot, on average, from the autopilot's own address: the fuzzing of the app's end. With
+    #: it on, the relay also checks that every setpoint the app sends is finite.
+    hostile_per_datagram: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.hostile_per_datagram <= 1000.0:
+            raise ValueError(f"hostile: datagrams per autopilot datagram in [0, 1000], got {self.hostile_per_datagram}")
 
 
 class _Side(asyncio.DatagramProtocol):
@@ -153,6 +165,15 @@ class ImpairmentRelay:
         self._autopilot: tuple | None = None
         self._app_t0: float | None = None
         self._sock: dict[str, asyncio.DatagramTransport] = {}
+        self.hostile: HostileFrames | None = None
+        #: setpoints from the app checked for finiteness, and those that were not (must stay 0)
+        self.setpoints_checked = 0
+        self.nonfinite_setpoints = 0
+        if spec.hostile_per_datagram > 0:
+            self.hostile = HostileFrames(seed=spec.seed + 1, clock=VehicleClock())
+            self._parsers = {"down": mavlink.MAVLink(None), "up": mavlink.MAVLink(None)}
+            for p in self._parsers.values():
+                p.robust_parsing = True
 
     async def __aenter__(self) -> ImpairmentRelay:
         loop = asyncio.get_running_loop()
@@ -182,11 +203,46 @@ class ImpairmentRelay:
             if self._autopilot is None:
                 return  # nobody to forward to yet
             direction, out, dest, imp = "up", self._sock["autopilot"], self._autopilot, self.spec.up
+        if self.hostile is not None:
+            self._inspect(direction, data)
         for delay, d in plan(data, t, imp, self.rng, self.stats[direction], self._held[direction]):
             if delay <= 0.0:
                 out.sendto(d, dest)
             else:
                 loop.call_later(delay, _send, out, d, dest)
+        if self.hostile is not None and direction == "down":
+            self._inject()
+
+    def _inspect(self, direction: str, data: bytes) -> None:
+        """Follow the autopilot's clock (the hostile stamps are relative to it); check the app's setpoints."""
+        try:
+            msgs = self._parsers[direction].parse_buffer(data) or []
+        except Exception:
+            return
+        for m in msgs:
+            if direction == "down":
+                stamp = getattr(m, "time_boot_ms", None)
+                if stamp is None and m.get_type() == "ODOMETRY":
+                    stamp = m.time_usec // 1000
+                if isinstance(stamp, int) and m.get_srcComponent() == 1:
+                    assert self.hostile is not None
+                    self.hostile.clock.time_boot_ms = max(self.hostile.clock.time_boot_ms, stamp)
+            else:
+                ok = setpoint_is_finite(m)
+                if ok is not None:
+                    self.setpoints_checked += 1
+                    if not ok:
+                        self.nonfinite_setpoints += 1
+                        log.error("the app sent a non-finite setpoint: %s", m)
+
+    def _inject(self) -> None:
+        assert self.hostile is not None
+        rate = self.spec.hostile_per_datagram
+        n = int(rate) + (1 if self.rng.random() < rate - int(rate) else 0)
+        sock = self._sock["app"]
+        for _ in range(n):
+            _, data = self.hostile.draw()
+            sock.sendto(data, self.to)
 
 
 def _send(sock: asyncio.DatagramTransport, data: bytes, dest: tuple) -> None:

@@ -13,7 +13,7 @@ import asyncio
 import logging
 import math
 import time
-from collections import Counter
+from collections import Counter, deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -103,6 +103,8 @@ def quaternion_to_euler(q_wxyz: np.ndarray | list[float]) -> np.ndarray:
 
 
 #: the messages that carry the state (each is taken only if newer than the last of its type)
+#: silence of the state stream (s) after which a vehicle clock that went back is taken for a reboot
+REBOOT_SILENCE_S = 0.5
 STATE_TYPES = frozenset({"LOCAL_POSITION_NED", "ATTITUDE", "ATTITUDE_QUATERNION", "ODOMETRY"})
 
 
@@ -123,6 +125,13 @@ class TelemetryState:
         self._attitude: _Attitude | None = None
         self._stamps: dict[str, tuple[int, float]] = {}
         self.vehicle_time_ms: int | None = None
+        #: time_usec of the last ODOMETRY taken (lockstep answers carry it), -1 before
+        self.odometry_usec = -1
+        self._state_local: float | None = None  # local time of the last state message taken
+        #: (stamp, local time) of state messages refused while the vehicle clock was provisional
+        self._clock_candidates: deque[tuple[int, float]] = deque(maxlen=16)
+        #: the vehicle clock rests on one message so far (see _out_of_order)
+        self._provisional = False
         self.landed_state = "undefined"
         self.counts: Counter = Counter()
         self.rejected: Counter = Counter()
@@ -163,6 +172,7 @@ class TelemetryState:
         elif mtype == "ODOMETRY":
             if not self._take_odometry(msg, now):
                 return
+            self.odometry_usec = int(msg.time_usec)
             tb = int(msg.time_usec // 1000)
         elif mtype == "EXTENDED_SYS_STATE":
             self.landed_state = LANDED_STATES.get(msg.landed_state, "undefined")
@@ -211,23 +221,68 @@ class TelemetryState:
         return False
 
     def _out_of_order(self, mtype: str, msg: Message, now: float) -> bool:
-        """A state message not newer than the last one of its type: a reordered or duplicated datagram
-        (a jittery link delivers them). Dropped, so the newest state is never replaced by an older one,
-        and counted in ``out_of_order``. A jump back of more than a second is an autopilot reboot and is
-        taken (handle() re-bases the vehicle clock). A jump *forward* by far more than the local time
-        since the last one (20 times it, plus a second: a lockstep SITL runs faster than real time) is
-        no autopilot's clock: dropped and counted in ``implausible`` (a corrupted or forged stamp would
-        otherwise end a lockstep scenario at once, its time being the vehicle's)."""
-        last = self._stamps.get(mtype)
-        if last is None:
-            return False
+        """A state message not newer than the state it would replace (the position for
+        LOCAL_POSITION_NED, the attitude for ATTITUDE*, both for ODOMETRY, whatever message brought
+        that state): a reordered, duplicated or replayed datagram. Dropped, so the newest state is
+        never replaced by an older one, and counted in ``out_of_order``.
+
+        A jump back of more than a second is an autopilot reboot only after the state has been silent
+        for half a second (a rebooting autopilot sends nothing for seconds; an old stamp in the middle
+        of a live stream is a replay). A jump *forward* of the vehicle clock by far more than the local
+        time since the last state message (20 times it, plus a second: a lockstep SITL runs faster than
+        real time) is no autopilot's clock: dropped and counted in ``implausible`` (a corrupted or
+        forged stamp would otherwise end a lockstep scenario at once, its time being the vehicle's)."""
         tb = int(msg.time_usec // 1000) if mtype == "ODOMETRY" else int(msg.time_boot_ms)
-        if last[0] - 1000 <= tb <= last[0]:
-            self.out_of_order += 1
+        if self.vehicle_time_ms is None:
+            self._provisional = True  # one message is no clock yet: a second one confirms it
+        elif self._provisional:
+            if not self._rejected_stamp(mtype, tb, now):
+                self._provisional = False
+                return False
+            if self._confirmed_by_candidate(tb, now):
+                # the first stamp was forged or corrupted, and the stream disagrees with it: start again
+                log.warning("the vehicle clock from the first state message (%d ms) is contradicted by the "
+                            "stream (%d ms): discarded", self.vehicle_time_ms, tb)
+                self._position = self._attitude = self._sample = self.last_tick = None
+                self._stamps.clear()
+                self.vehicle_time_ms = None
+                self._provisional = False
+                self._state_local = now
+                return False
             return True
-        if tb - last[0] > 1000.0 + 20e3 * max(now - last[1], 0.0):
+        return self._rejected_stamp(mtype, tb, now)
+
+    def _confirmed_by_candidate(self, tb: int, now: float) -> bool:
+        """Is stamp *tb* the continuation of a stamp seen shortly before (same or later, no further ahead
+        than the local time between them allows)? Otherwise it becomes a candidate itself."""
+        confirmed = any(0 <= tb - c_tb <= 1000.0 + 20e3 * max(now - c_now, 0.0)
+                        for c_tb, c_now in self._clock_candidates)
+        self._clock_candidates.append((tb, now))
+        return confirmed
+
+    def _rejected_stamp(self, mtype: str, tb: int, now: float) -> bool:
+        if mtype == "LOCAL_POSITION_NED":
+            held = [self._position]
+        elif mtype == "ODOMETRY":
+            held = [self._position, self._attitude]
+        else:
+            held = [self._attitude]
+        held = [h for h in held if h is not None]
+        if held:
+            # older than the newest state it would replace, or nothing newer than any of it (ODOMETRY
+            # with the stamp of an ATTITUDE_QUATERNION of the same tick still brings a new position)
+            newest = max(h.time_boot_ms for h in held)
+            oldest = min(h.time_boot_ms for h in held)
+            silent = now - max(h.time_local for h in held)
+            if (tb < newest or tb <= oldest) and (newest - tb <= 1000 or silent < REBOOT_SILENCE_S):
+                self.out_of_order += 1
+                return True
+        vt = self.vehicle_time_ms
+        if vt is not None and self._state_local is not None and \
+                tb - vt > 1000.0 + 20e3 * max(now - self._state_local, 0.0):
             self.implausible += 1
             return True
+        self._state_local = now
         return False
 
     def _take_odometry(self, msg: Message, now: float) -> bool:
@@ -324,6 +379,8 @@ class TelemetryState:
 
         With ``after_ms``: the first complete tick with time_boot_ms > after_ms, returned at once if it
         has already arrived (the lockstep client waits for "tick k"). ``TimeoutError`` otherwise."""
+        if after_ms is not None and self.vehicle_time_ms is not None and after_ms > self.vehicle_time_ms + 1000:
+            after_ms = None  # answered under a clock since discarded (a forged first stamp, a reboot)
         if after_ms is not None and self.last_tick is not None and self.last_tick.time_boot_ms > after_ms:
             return self.last_tick
         loop = asyncio.get_running_loop()

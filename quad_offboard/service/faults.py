@@ -35,11 +35,15 @@ class FaultCell:
     output: str = "thrust-torque"
     duration_s: float | None = None
     seed: int = 1
+    #: hostile datagrams per autopilot datagram (quad-offboard impair --hostile): app-end fuzzing
+    hostile: float = 0.0
 
     @property
     def label(self) -> str:
         parts = [f"{self.drop * 100:g} % loss", f"{self.delay_ms:g}±{self.jitter_ms:g} ms"]
         parts += [f"blackout {d:g} s at {s:g} s" for s, d in self.blackouts]
+        if self.hostile:
+            parts.append(f"{self.hostile:g} hostile datagrams per datagram")
         return ", ".join(parts)
 
 
@@ -58,6 +62,10 @@ class FaultResult:
     relay: dict = field(default_factory=dict)
     wall_s: float = 0.0
     message: str = ""
+    #: what fly refused, by reason (its --json "rejected"), and the flight's metrics
+    rejected: dict = field(default_factory=dict)
+    metrics: dict = field(default_factory=dict)
+    crashed: bool = False
 
     def as_dict(self) -> dict:
         d = asdict(self)
@@ -68,7 +76,7 @@ class FaultResult:
 def _impair_args(cell: FaultCell, listen: int, to: int, json_path: Path) -> list[str]:
     args = [sys.executable, "-m", "quad_offboard", "impair", "--listen", str(listen), "--to", str(to),
             "--drop", str(cell.drop), "--delay", str(cell.delay_ms), "--jitter", str(cell.jitter_ms),
-            "--seed", str(cell.seed), "--json", str(json_path)]
+            "--seed", str(cell.seed), "--hostile", str(cell.hostile), "--json", str(json_path)]
     for start, dur in cell.blackouts:
         args += ["--blackout", f"{start}:{dur}"]
     return args
@@ -131,4 +139,7 @@ def fly_through_impairment(cell: FaultCell, workdir: Path, timeout_s: float = 18
                        rms_error_last4s_m=rms if isinstance(rms, float) and math.isfinite(rms) else None,
                        failsafe=doc.get("failsafe"), stopped_by=doc.get("stopped_by"),
                        completed=bool(doc.get("completed")), ended_safe=ended_safe, ticks=ticks, rows=rows,
-                       rows_lost=max(ticks - rows, 0), relay=relay_doc, wall_s=wall, message=last)
+                       rows_lost=max(ticks - rows, 0), relay=relay_doc, wall_s=wall, message=last,
+                       rejected=doc.get("rejected", {}), crashed=crashed,
+                       metrics={k: v for k, v in doc.items() if isinstance(v, (int, float)) and
+                                not isinstance(v, bool) and k.endswith(("_m", "_s", "_deg", "_pct"))})

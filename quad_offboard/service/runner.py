@@ -279,7 +279,6 @@ class FlightRunner:
         self._phase: Phase = "stream"
         self.phase_since = 0.0
         self._answered_ms = -1  # lockstep: time_boot_ms of the last tick answered
-        self._odometry_usec = -1
         self.flavour: handshake.Flavour = "px4"
         self.period_s = 1.0 / self.cfg.rate_hz
         self.safe_sp = hover_setpoint(self.cfg.output, self.params, limits=self.cfg.limits)
@@ -394,9 +393,7 @@ class FlightRunner:
 
     def _on_message(self, msg) -> None:
         mtype = msg.get_type()
-        if mtype == "ODOMETRY":
-            self._odometry_usec = int(msg.time_usec)
-        elif mtype == "HEARTBEAT" and self.engaged and self.stop_reason is None and \
+        if mtype == "HEARTBEAT" and self.engaged and self.stop_reason is None and \
                 self.phase in ("control", "takeoff", "hold-position"):
             hb = self.session.heartbeat  # the session has taken this heartbeat in already
             mode = handshake.offboard_mode(self.flavour)
@@ -419,7 +416,8 @@ class FlightRunner:
     def _stamp(self, sample) -> tuple[int, int]:
         """(time_boot_ms, time_usec) to stamp a setpoint with: the tick's own stamps (lockstep)."""
         ms = int(getattr(sample, "time_boot_ms", 0) or 0) if sample is not None else 0
-        us = self._odometry_usec if self._odometry_usec // 1000 == ms else ms * 1000
+        odo = self.telemetry.odometry_usec  # of the ODOMETRY the telemetry took (not a forged one)
+        us = odo if odo // 1000 == ms else ms * 1000
         return ms, us
 
     def _send(self, sp: Setpoint, sample) -> bool:
