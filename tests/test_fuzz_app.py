@@ -49,3 +49,34 @@ def test_a_hostile_flood_changes_nothing_in_a_lockstep_flight(tmp_path):
     assert rej["state_time_implausible"] >= sent["future_state"] // 2, rej
     assert sum(v for k, v in rej.items() if k.startswith("state ") and ("value" in k or "quaternion" in k)) \
         >= sent["absurd_state"] // 2, rej
+
+
+@pytest.mark.slow
+def test_two_autopilots_on_the_link_are_refused_until_one_is_chosen(tmp_path):
+    """The flood's second autopilot (sysid 2) answers too: without --target-system fly must not pick one."""
+    r = fly_through_impairment(FaultCell(lockstep=True, duration_s=2.0, hostile=0.5), tmp_path / "a",
+                               extra_fly_args=())
+    assert r.exit_code == 0, r.message  # --target-system 1 (fly_through_impairment adds it with a flood)
+    import subprocess
+    import sys
+
+    from quad_offboard.service.sitl_process import free_udp_port, start_sitl
+
+    app, relay_port = free_udp_port(), free_udp_port()
+    relay = subprocess.Popen([sys.executable, "-m", "quad_offboard", "impair", "--listen", str(relay_port),
+                              "--to", str(app), "--hostile", "0.5"], stdout=subprocess.PIPE, text=True,
+                             stderr=subprocess.DEVNULL)
+    sitl = None
+    try:
+        assert relay.stdout.readline().startswith("impair ready")
+        sitl = start_sitl("circle", lockstep=False, app_port=relay_port, log_path=tmp_path / "sitl.log")
+        fly = subprocess.run([sys.executable, "-m", "quad_offboard", "fly", "--connect", f"udpin://127.0.0.1:{app}",
+                              "--scenario", "circle", "--headless", "--controller", "fixed"],
+                             capture_output=True, text=True, timeout=120, stdin=subprocess.DEVNULL)
+    finally:
+        if sitl is not None:
+            sitl.stop()
+        relay.terminate()
+        relay.wait(10)
+    assert fly.returncode == 2, fly.stderr[-2000:]
+    assert "more than one autopilot" in fly.stderr and "--target-system" in fly.stderr, fly.stderr[-2000:]

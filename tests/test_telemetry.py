@@ -228,3 +228,29 @@ def test_a_stamp_far_ahead_of_the_vehicle_clock_is_dropped() -> None:
     assert f.tel.implausible == 1 and f.tel.vehicle_time_ms == 5000
     f.local(7000, now=1.1)  # 2 s ahead after 0.1 s: within what a fast lockstep SITL does
     assert f.tel.implausible == 1 and f.tel.vehicle_time_ms == 7000
+
+
+def test_a_forged_first_stamp_does_not_become_the_vehicle_clock() -> None:
+    """The first state message carries a stamp hours ahead (forged or corrupted); the true stream that
+    follows confirms itself, the forged clock is discarded and ticks come from the true stream."""
+    f = Feed()
+    f.send(f.enc.local_position_ned_encode(10_000_000, 9.0, 9.0, 9.0, 0, 0, 0), now=1.0)
+    assert f.tel.vehicle_time_ms == 10_000_000
+    for k, tb in enumerate((5000, 5004, 5008)):
+        f.local(tb, now=1.001 + 0.004 * k)
+        f.attitude(tb, now=1.001 + 0.004 * k)
+    assert f.tel.vehicle_time_ms == 5008 and f.tel.last_tick.time_boot_ms == 5008
+    assert f.tel.x_p[0] != 9.0
+
+
+def test_a_replayed_state_far_behind_the_vehicle_clock_is_dropped() -> None:
+    """Newer than the position held but 200 ms behind the attitude stream: a stale queue or a replay."""
+    f = Feed()
+    f.local(5000, now=1.0)
+    f.attitude(5000, now=1.0)
+    f.attitude(5400, now=1.4)
+    before = f.tel.out_of_order
+    f.send(f.enc.local_position_ned_encode(5200, 9.0, 9.0, 9.0, 0, 0, 0), now=1.401)
+    assert f.tel.out_of_order == before + 1 and f.tel.x_p[0] != 9.0
+    f.local(5396, now=1.402)  # an estimator's position trailing its attitude by a few ms: taken
+    assert f.tel.out_of_order == before + 1

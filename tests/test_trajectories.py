@@ -169,3 +169,24 @@ def test_waypoints_do_not_overshoot_and_hold_still_axes():
     box = build_trajectory({"type": "waypoints", "points": [[0, 0, 0, 0], [0, 0, -1, 0], [2, 0, -1, 0]],
                             "times_s": [0.0, 3.0, 6.0]})
     assert all(box.position(t)[0] == pytest.approx(0.0, abs=1e-12) for t in np.linspace(0, 3, 31))
+
+
+def test_loiter_cycles_derivatives_are_consistent_and_continuous():
+    """Hover and circle alternate with derivatives up to snap that are the numerical derivatives of the
+    one below, and no jump at the blend ends or the cycle boundary."""
+    import numpy as np
+
+    from quad_offboard.trajectories import build_trajectory
+
+    tr = build_trajectory({"type": "loiter_cycles", "radius_m": 1.0, "period_s": 8.0, "hover_s": 10.0,
+                           "circle_s": 20.0, "blend_s": 4.0, "z_m": -1.0})
+    h = 1e-4
+    for t in (5.0, 11.3, 13.9, 20.0, 31.5, 37.0, 80.2):
+        d = tr.position_derivatives(t)
+        for k in range(4):
+            num = (tr.position_derivatives(t + h)[:, k] - tr.position_derivatives(t - h)[:, k]) / (2 * h)
+            np.testing.assert_allclose(num, d[:, k + 1], atol=1e-5 * (1 + np.abs(d[:, k + 1]).max()))
+    for edge in (10.0, 14.0, 34.0, 38.0, 76.0):  # blend starts and ends, cycle boundaries
+        np.testing.assert_allclose(tr.position_derivatives(edge - 1e-9), tr.position_derivatives(edge + 1e-9),
+                                   atol=1e-6)
+    assert np.allclose(tr.position(0.0), [0.0, 0.0, -1.0]) and np.isclose(np.linalg.norm(tr.position(24.0)[:2]), 1.0)

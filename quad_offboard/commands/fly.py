@@ -35,6 +35,9 @@ def add_flight_arguments(parser: argparse.ArgumentParser, scenario_default: str 
                         help="thrust-torque: SET_ACTUATOR_CONTROL_TARGET; "
                         "rates: SET_ATTITUDE_TARGET body rates")
     parser.add_argument("--autopilot", choices=("auto", "px4", "ardupilot"), help="dialect (default: detect)")
+    parser.add_argument("--target-system", type=int, metavar="SYSID",
+                        help="the autopilot's system id (default: the first autopilot heard; with two on the "
+                        "link the flight is refused until one is chosen)")
     parser.add_argument("--rate", type=float, metavar="HZ", help="controller rate (default 250)")
     parser.add_argument("--heading", choices=("scenario", "current"),
                         help="operating-point heading: the scenario's heading_deg (default) or the vehicle's")
@@ -68,7 +71,7 @@ def flight_config(args: argparse.Namespace):
     overrides: dict[str, Any] = {}
     for flag, key in (("controller", "controller"), ("output", "output"), ("autopilot", "autopilot"),
                       ("rate", "rate_hz"), ("end", "end_action"), ("heading", "heading"),
-                      ("rt_priority", "rt_priority")):
+                      ("rt_priority", "rt_priority"), ("target_system", "target_system")):
         value = getattr(args, flag, None)
         if value is not None:
             overrides[key] = value

@@ -121,7 +121,9 @@ class HostileFrames:
             # at least one absurd field, whatever the draw gave
             data = self._state(self._as_autopilot, now, rng.choice(ABSURD)) if rng.random() < 0.5 else data
         elif kind == "stale_state":
-            age = rng.randint(1, 900) if rng.random() < 0.7 else rng.randint(1000, 600_000)  # a replay
+            # older than the vehicle clock by more than any stream lags it: a replay, or a datagram that sat
+            # in a queue (quad_offboard.link.telemetry.STALE_MS)
+            age = rng.randint(120, 900) if rng.random() < 0.7 else rng.randint(1000, 600_000)
             data = self._state(self._as_autopilot, max(now - age, 0), self._plausible)
         elif kind == "future_state":
             data = self._state(self._as_autopilot, now + rng.randint(3_600_000, 10 * 3_600_000), self._plausible)

@@ -106,8 +106,12 @@ class AutopilotSession:
     """Talk to one autopilot over a :class:`MavlinkConnection`. Use ``async with``."""
 
     def __init__(self, conn: MavlinkConnection, heartbeat_hz: float = 1.0, timesync_hz: float = 1.0,
-                 latency_window: int = 1000) -> None:
+                 latency_window: int = 1000, target_system: int | None = None) -> None:
         self.conn = conn
+        #: fly this system id only (None: the first autopilot heard)
+        self.target_system = target_system
+        #: autopilots heard that are not the target: (sysid, compid) -> flavour
+        self.other_autopilots: dict[tuple[int, int], str] = {}
         self.heartbeat_hz = heartbeat_hz
         self.timesync_hz = timesync_hz
         self.target: AutopilotInfo | None = None
@@ -174,8 +178,10 @@ class AutopilotSession:
 
     def _on_message(self, msg: Message) -> None:
         mtype = msg.get_type()
-        if self.target is None and mtype == "HEARTBEAT" and msg.get_srcComponent() == AUTOPILOT_COMPONENT \
-                and msg.autopilot != mavlink.MAV_AUTOPILOT_INVALID:
+        is_autopilot = mtype == "HEARTBEAT" and msg.get_srcComponent() == AUTOPILOT_COMPONENT \
+            and msg.autopilot != mavlink.MAV_AUTOPILOT_INVALID
+        if self.target is None and is_autopilot and \
+                (self.target_system is None or msg.get_srcSystem() == self.target_system):
             self.target = AutopilotInfo(msg.get_srcSystem(), msg.get_srcComponent(),
                                         autopilot_flavour(msg.autopilot), msg.autopilot, msg.type)
             log.info("autopilot found: sysid %d compid %d (%s)", self.target.system, self.target.component,
@@ -189,6 +195,8 @@ class AutopilotSession:
         if not self._is_target(msg):
             key = (msg.get_srcSystem(), msg.get_srcComponent())
             self.ignored[key] = self.ignored.get(key, 0) + 1
+            if is_autopilot and key not in self.other_autopilots and len(self.other_autopilots) < 64:
+                self.other_autopilots[key] = autopilot_flavour(msg.autopilot)
             return
         if mtype == "HEARTBEAT":
             self.heartbeat = HeartbeatState.from_message(msg, time.monotonic(), self.heartbeat.count + 1)

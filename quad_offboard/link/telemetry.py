@@ -103,6 +103,9 @@ def quaternion_to_euler(q_wxyz: np.ndarray | list[float]) -> np.ndarray:
 
 
 #: the messages that carry the state (each is taken only if newer than the last of its type)
+#: how far (ms) a state message may lag the newest stamp of any state message (an estimator's position
+#: output trails its attitude by a filter period or two; anything older is a replay or a stale queue)
+STALE_MS = 100
 #: silence of the state stream (s) after which a vehicle clock that went back is taken for a reboot
 REBOOT_SILENCE_S = 0.5
 STATE_TYPES = frozenset({"LOCAL_POSITION_NED", "ATTITUDE", "ATTITUDE_QUATERNION", "ODOMETRY"})
@@ -239,7 +242,7 @@ class TelemetryState:
             if not self._rejected_stamp(mtype, tb, now):
                 self._provisional = False
                 return False
-            if self._confirmed_by_candidate(tb, now):
+            if abs(tb - self.vehicle_time_ms) > 1000 and self._confirmed_by_candidate(tb, now):
                 # the first stamp was forged or corrupted, and the stream disagrees with it: start again
                 log.warning("the vehicle clock from the first state message (%d ms) is contradicted by the "
                             "stream (%d ms): discarded", self.vehicle_time_ms, tb)
@@ -278,6 +281,10 @@ class TelemetryState:
                 self.out_of_order += 1
                 return True
         vt = self.vehicle_time_ms
+        if vt is not None and tb < vt - STALE_MS and \
+                (self._state_local is None or now - self._state_local < REBOOT_SILENCE_S):
+            self.out_of_order += 1  # far behind the vehicle clock in a live stream: a replay or a stale queue
+            return True
         if vt is not None and self._state_local is not None and \
                 tb - vt > 1000.0 + 20e3 * max(now - self._state_local, 0.0):
             self.implausible += 1

@@ -89,7 +89,7 @@ async def fly_async(req: FlyRequest, controller_factory=None) -> FlightResult:
     except OSError as exc:  # nobody listening, no such device, port in use
         raise LinkOpenError(f"cannot open {req.url}: {exc}") from exc
     try:
-        async with AutopilotSession(conn) as session:
+        async with AutopilotSession(conn, target_system=req.cfg.target_system) as session:
             telemetry = TelemetryState(session)
             runner = FlightRunner(req, conn, session, telemetry, controller_factory)
             remove_signals = install_signal_handlers(runner)

@@ -36,6 +36,9 @@ class FlyConfig:
     vehicle: str = "paper"
     output: OutputKind = "thrust-torque"
     autopilot: Literal["auto", "px4", "ardupilot"] = "auto"
+    #: the autopilot's MAVLink system id; None: the first autopilot heard, and a flight refused if
+    #: another one answers on the same link (which one to command is the user's choice, not the link's)
+    target_system: int | None = None
     rate_hz: float = 250.0
     #: Telemetry rate requested with SET_MESSAGE_INTERVAL (ODOMETRY, or LOCAL_POSITION_NED + ATTITUDE), Hz.
     telemetry_hz: float = 250.0
@@ -73,6 +76,8 @@ class FlyConfig:
     limits: OutputLimits = field(default_factory=OutputLimits)
 
     def __post_init__(self) -> None:
+        if self.target_system is not None and not 1 <= self.target_system <= 255:
+            raise ConfigError(f"target_system: a MAVLink system id is 1..255, got {self.target_system}")
         if not 1.0 <= self.rate_hz <= 2000.0:
             raise ConfigError(f"rate_hz: must be in [1, 2000] Hz, got {self.rate_hz:g}")
         if not 0 <= self.rt_priority <= 99:

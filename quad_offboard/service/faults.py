@@ -104,6 +104,8 @@ def fly_through_impairment(cell: FaultCell, workdir: Path, timeout_s: float = 18
             cmd.append("--lockstep")
         if cell.duration_s is not None:
             cmd += ["--duration", str(cell.duration_s)]
+        if cell.hostile:  # the flood includes a second autopilot: say which one to fly
+            cmd += ["--target-system", "1"]
         cmd += list(extra_fly_args)
         fly = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout_s, stdin=subprocess.DEVNULL)
     finally:

@@ -77,6 +77,9 @@ class SimConfig:
     #: a compiled controller on the thrust-torque plant flies the whole run as one compiled call
     #: (:func:`quad_offboard.sim.batch.simulate_compiled`, the same loop, bit-equal); False: this loop
     compiled_loop: bool = True
+    #: keep every k-th tick in the record (and the last): an hour at 250 Hz is 900,000 ticks; the
+    #: flight itself is the same whatever is kept (this loop: the compiled one keeps every tick)
+    record_every: int = 1
 
 
 def true_params(scenario: Scenario, estimated: VehicleParams | None = None) -> VehicleParams:
@@ -138,7 +141,10 @@ def simulate(scenario: Scenario, controller: Controller, *, estimated: VehiclePa
                          f"rate {1.0 / controller.period_s:g} Hz")
     from quad_offboard.control.fast import FastMRACController
 
-    if cfg.compiled_loop and plant_kind == "thrust-torque" and isinstance(controller, FastMRACController):
+    if cfg.record_every < 1:
+        raise ValueError(f"record_every must be >= 1, got {cfg.record_every}")
+    if cfg.compiled_loop and cfg.record_every == 1 and plant_kind == "thrust-torque" and \
+            isinstance(controller, FastMRACController):
         from quad_offboard.sim.batch import simulate_compiled
 
         rec = simulate_compiled(scenario, controller, estimated=estimated, trajectory=trajectory,
@@ -193,15 +199,16 @@ def simulate(scenario: Scenario, controller: Controller, *, estimated: VehiclePa
         c0 = time.perf_counter()
         out: ControlOutput = controller.step(t, controller_state(xm, plant_kind), ref)
         compute_ms = (time.perf_counter() - c0) * 1e3
-        rec_t.append(t)
-        rec_x.append(x.copy())
-        rec_yd.append(ref.y_d.copy())
-        outs.append(out)
-        tick_timing = {"loop_dt_ms": controller.period_s * 1e3, "compute_ms": compute_ms,
-                       "latency_ms": math.nan}
-        timing.append(tick_timing)
-        if log is not None:
-            log.write_tick(t, x, ref.y_d, out, tick_timing)
+        if k % cfg.record_every == 0 or k == n_ticks - 1:
+            rec_t.append(t)
+            rec_x.append(x.copy())
+            rec_yd.append(ref.y_d.copy())
+            outs.append(out)
+            tick_timing = {"loop_dt_ms": controller.period_s * 1e3, "compute_ms": compute_ms,
+                           "latency_ms": math.nan}
+            timing.append(tick_timing)
+            if log is not None:
+                log.write_tick(t, x, ref.y_d, out, tick_timing)
         if k == n_ticks - 1:
             break
         u_cmd = np.ascontiguousarray(out.u, dtype=float)

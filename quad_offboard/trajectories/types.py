@@ -311,6 +311,71 @@ class _Piecewise(Trajectory):
         return self._axis(3, t)
 
 
+@dataclass(frozen=True)
+class LoiterCyclesReference:
+    """Hover, then loiter, again and again (a long flight's pattern): ``hover_s`` held at the centre,
+    the radius grown to ``radius_m`` over ``blend_s`` by the 9th-order rest-to-rest blend, ``circle_s``
+    on the circle (one lap per ``period_s``), the radius blended back to zero over ``blend_s``; repeat.
+
+    x = c_x + r(t) cos(omega t), y = c_y + r(t) sin(omega t) with r(t) = radius_m s(t): the derivatives
+    up to snap by Leibniz's rule, continuous everywhere (s is C4 at the blend ends), so hover and
+    circle alternate with no jump in the reference input r = xi_m(s)[y_d] of eq. 24.
+    """
+
+    type: Literal["loiter_cycles"] = "loiter_cycles"
+    radius_m: float = 1.0
+    period_s: float = 8.0
+    hover_s: float = 30.0
+    circle_s: float = 50.0
+    blend_s: float = 5.0
+    centre_m: tuple[float, float] = (0.0, 0.0)
+    z_m: float = 0.0
+    heading_deg: float | None = None
+
+    def __post_init__(self) -> None:
+        if min(self.radius_m, self.period_s, self.blend_s) <= 0 or min(self.hover_s, self.circle_s) < 0:
+            raise ConfigError("loiter_cycles: radius_m, period_s and blend_s must be positive, hover_s and "
+                              "circle_s non-negative")
+
+    def build(self, default_heading_deg: float = 0.0) -> Trajectory:
+        return _LoiterCycles(self, _heading(self.heading_deg, default_heading_deg))
+
+
+class _LoiterCycles(Trajectory):
+    def __init__(self, spec: LoiterCyclesReference, psi: float) -> None:
+        self.spec, self.psi = spec, psi
+        self.cycle_s = spec.hover_s + 2 * spec.blend_s + spec.circle_s
+        self.omega = 2 * np.pi / spec.period_s
+        k = np.arange(N_DERIVS)
+        from math import comb
+
+        self._binom = np.array([[comb(n, j) for j in range(N_DERIVS)] for n in k], float)
+
+    def _s(self, t: float) -> np.ndarray:
+        sp = self.spec
+        tau = t % self.cycle_s
+        up = sp.hover_s
+        down = up + sp.blend_s + sp.circle_s
+        return rest_to_rest_blend(tau, up, sp.blend_s) - rest_to_rest_blend(tau, down, sp.blend_s)
+
+    def position_derivatives(self, t: float) -> np.ndarray:
+        r = self.spec.radius_m * self._s(t)
+        c = harmonic_derivatives(1.0, self.omega, 0.0, t)            # cos(omega t) and derivatives
+        s = harmonic_derivatives(1.0, self.omega, -np.pi / 2, t)     # sin(omega t) = cos(omega t - pi/2)
+        out = np.zeros((3, N_DERIVS))
+        for n in range(N_DERIVS):  # (r c)^(n) = sum_j C(n, j) r^(j) c^(n - j)
+            js = np.arange(n + 1)
+            out[0, n] = np.sum(self._binom[n, : n + 1] * r[js] * c[n - js])
+            out[1, n] = np.sum(self._binom[n, : n + 1] * r[js] * s[n - js])
+        out[0, 0] += self.spec.centre_m[0]
+        out[1, 0] += self.spec.centre_m[1]
+        out[2, 0] = self.spec.z_m
+        return out
+
+    def heading_derivatives(self, t: float) -> np.ndarray:
+        return constant_derivatives(self.psi)
+
+
 REFERENCE_TYPES: dict[str, type] = {
     "hover": HoverReference,
     "step": StepReference,
@@ -318,4 +383,5 @@ REFERENCE_TYPES: dict[str, type] = {
     "circle": CircleReference,
     "figure8": Figure8Reference,
     "waypoints": WaypointsReference,
+    "loiter_cycles": LoiterCyclesReference,
 }
