@@ -188,8 +188,8 @@ def main() -> int:
         for w in r["windows"]:
             extra = "  ".join(f"{k[:-4]} {v:.3g}" for k, v in w.items() if k.endswith("_max") and
                               not k.startswith("max") and math.isfinite(v))
-            print(f"    {w['t0_s'] / 60:4.0f}-{(w['t0_s'] + WINDOW_S) / 60:3.0f} min  RMS {w['rms_error_m'] * 1e3:7.2f} mm"
-                  f"  max {w['max_error_m']:.3f} m  {extra}")
+            span = f"{w['t0_s'] / 60:4.0f}-{(w['t0_s'] + WINDOW_S) / 60:3.0f} min"
+            print(f"    {span}  RMS {w['rms_error_m'] * 1e3:7.2f} mm  max {w['max_error_m']:.3f} m  {extra}")
     print(f"-> {args.json}, {FIGURE}")
     return 0
 
