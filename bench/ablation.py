@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from quad_offboard.config import CONFIG_ROOT, load_yaml
+from quad_offboard.config import load_yaml, resolve_config
 from quad_offboard.control.factory import build_controller, design_plant
 from quad_offboard.control.mrac import effective_adaptation_rates
 from quad_offboard.design import nominal_design
@@ -81,7 +81,7 @@ VARIANTS: dict[str, tuple[str, dict, str]] = {
 
 def variant_config(base: str, overrides: dict) -> dict:
     """The preset *base* with *overrides* merged (nested for ``robust``)."""
-    data = copy.deepcopy(load_yaml(CONFIG_ROOT / "controllers" / f"{base}.yaml"))
+    data = copy.deepcopy(load_yaml(resolve_config(base, "controllers")))
     for k, v in overrides.items():
         if isinstance(v, dict):
             data.setdefault(k, {}).update(v)

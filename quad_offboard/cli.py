@@ -12,13 +12,19 @@ import sys
 from quad_offboard import __version__
 from quad_offboard.config import ConfigError
 
+#: What ``quad-offboard --help`` says (plain text: argparse prints it as it is).
+DESCRIPTION = ("Offboard multivariable MRAC for quadrotors over MAVLink: design the controller, simulate it, "
+               "fly it against PX4, ArduPilot or the bundled SITL (quad-sitl). Scenarios, vehicles, "
+               "controllers and configurations are given by bundled name or as YAML files.")
+EPILOG = "Run quad-offboard COMMAND --help for the options of one command."
+
 COMMANDS = ("design", "simulate", "fly", "demo", "plot", "report", "bench", "keygen", "impair")
 
 
 def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     """The whole command line, or with *only* the parser of that one command (its module alone is
     imported: ``fly`` does not pay for ``design``'s scipy.signal, in start-up time and memory)."""
-    parser = argparse.ArgumentParser(prog="quad-offboard", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="quad-offboard", description=DESCRIPTION, epilog=EPILOG)
     parser.add_argument("--version", action="version", version=f"quad-offboard {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name in COMMANDS if only is None else (only,):

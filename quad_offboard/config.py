@@ -9,7 +9,10 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
+import functools
+import importlib.resources
 import math
+import os
 import types
 import typing
 from collections.abc import Mapping
@@ -20,8 +23,10 @@ import yaml
 
 T = TypeVar("T")
 
-#: Root of the bundled configuration tree (``config/`` next to the package in a checkout).
-CONFIG_ROOT = Path(__file__).resolve().parent.parent / "config"
+#: The directory, inside the installed package, that holds the bundled configuration tree. The tree is
+#: edited in the repository's top-level ``config/``; pyproject.toml maps it to ``quad_offboard/bundled`` as
+#: package data, so a wheel carries every YAML file of every subdirectory of ``config/``.
+BUNDLED_DIR = "bundled"
 
 
 class ConfigError(ValueError):
@@ -46,22 +51,73 @@ def load_yaml(path: str | Path) -> dict[str, Any]:
     return data
 
 
+@functools.lru_cache(maxsize=1)
+def bundled_root() -> Path:
+    """The bundled configuration tree: the package's own copy when installed, else the checkout's ``config/``.
+
+    An installed wheel holds the tree as package data (``quad_offboard/bundled``, found with
+    importlib.resources). A source checkout (an editable install, or ``PYTHONPATH`` pointing at it) has no
+    such directory and reads the top-level ``config/`` beside the package, the files as edited, so a change
+    takes effect without reinstalling. The checkout is recognised by its ``pyproject.toml`` (site-packages
+    can hold an unrelated top-level ``config``).
+    """
+    installed = importlib.resources.files("quad_offboard").joinpath(BUNDLED_DIR)
+    if isinstance(installed, Path) and installed.is_dir():
+        return installed
+    checkout = Path(__file__).resolve().parent.parent
+    if (checkout / "pyproject.toml").is_file() and (checkout / "config").is_dir():
+        return checkout / "config"
+    # a zip import, or a wheel built without its package data
+    raise ConfigError(
+        f"the bundled configuration files are missing: {installed} (an installed package) is not a directory "
+        f"and {checkout} is not a source checkout; reinstall quad-offboard (pip install quad-offboard, or "
+        "pip install . in its source tree) or pass YAML file paths instead of names")
+
+
+def bundled_kinds() -> list[str]:
+    """The kinds of bundled configuration (``vehicles``, ``controllers``, ``scenarios``, ...)."""
+    return sorted(p.name for p in bundled_root().iterdir() if p.is_dir() and not p.name.startswith(("_", ".")))
+
+
+def bundled_names(kind: str) -> list[str]:
+    """Names of the bundled configurations of *kind* (the YAML files of ``config/<kind>/``, sorted)."""
+    folder = bundled_root() / kind
+    if not folder.is_dir():
+        raise ConfigError(f"no bundled configuration kind {kind!r}; known: {', '.join(bundled_kinds())}")
+    return sorted(p.stem for p in folder.glob("*.yaml"))
+
+
 def resolve_config(name_or_path: str | Path, kind: str) -> Path:
-    """Find a config file given a bare name (looked up in ``config/<kind>/NAME.yaml``) or a path."""
+    """The file of a configuration given as a path or as the name of a bundled one.
+
+    A path wins: anything that names an existing file, ends in ``.yaml``/``.yml`` or contains a directory
+    separator is read from there (relative to the working directory). Any other string is the name of a
+    bundled file of *kind* (``config/<kind>/NAME.yaml`` in the source, see :func:`bundled_root`); an
+    unknown name is an error listing the known ones.
+    """
     p = Path(name_or_path)
-    if p.suffix in (".yaml", ".yml") or p.exists():
-        if not p.exists():
-            raise ConfigError(f"{p}: no such file")
+    text = str(name_or_path)
+    if p.suffix in (".yaml", ".yml") or p.is_file() or any(sep in text for sep in ("/", os.sep)):
+        if not p.is_file():
+            raise ConfigError(f"{p}: no such file" if not p.exists() else f"{p}: not a file")
         return p
-    candidate = CONFIG_ROOT / kind / f"{name_or_path}.yaml"
-    if candidate.exists():
-        return candidate
-    known = sorted(q.stem for q in (CONFIG_ROOT / kind).glob("*.yaml"))
-    hint = difflib.get_close_matches(str(name_or_path), known, n=1)
-    msg = f"no {kind[:-1] if kind.endswith('s') else kind} named {name_or_path!r}; known: {', '.join(known)}"
+    known = bundled_names(kind)
+    if text in known:
+        return bundled_root() / kind / f"{text}.yaml"
+    hint = difflib.get_close_matches(text, known, n=1)
+    msg = f"no {kind[:-1] if kind.endswith('s') else kind} named {text!r}; known: {', '.join(known)}"
     if hint:
         msg += f" (did you mean {hint[0]!r}?)"
+    else:
+        msg += " (or give the path of a YAML file)"
     raise ConfigError(msg)
+
+
+def __getattr__(name: str) -> Any:
+    # CONFIG_ROOT was a module constant; computed on use so that importing this module never fails
+    if name == "CONFIG_ROOT":
+        return bundled_root()
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def _type_name(tp: Any) -> str:

@@ -27,9 +27,9 @@ def build_parser() -> argparse.ArgumentParser:
         description="PX4/ArduPilot-compatible MAVLink SITL of the paper's quadrotor (eq. 1-5). "
                     "Links like PX4 SITL: offboard API 127.0.0.1:14580 -> 14540, "
                     "GCS 127.0.0.1:18570 -> 14550.")
-    p.add_argument("--config", help="SITL config: a name in config/sitl/ or a YAML path "
+    p.add_argument("--config", help="SITL config: a bundled name (e.g. px4; a wrong name lists them) or a YAML path "
                                     "(default: default, or the --flavour's file)")
-    p.add_argument("--vehicle", help="vehicle: a name in config/vehicles/ or a YAML path (the estimated "
+    p.add_argument("--vehicle", help="vehicle: a bundled name (e.g. paper) or a YAML path (the estimated "
                                      "parameters; a scenario's truth scales apply on top)")
     p.add_argument("--scenario", help="scenario name or YAML: true-parameter scales, initial state, events")
     p.add_argument("--flavour", choices=("px4", "ardupilot"), help="autopilot to emulate (default: px4)")
@@ -51,7 +51,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                    help="override a MAVLink parameter at start (repeatable), e.g. COM_OF_LOSS_T=0.5")
     p.add_argument("--signing-key", metavar="FILE", help="MAVLink 2 signing key file (64 hex digits, mode "
-                   "600; `quad-offboard keygen FILE`): sign every frame, check signed ones")
+                   "600; made by quad-offboard keygen FILE): sign every frame, check signed ones")
     p.add_argument("--require-signing", action="store_true",
                    help="with --signing-key: reject unsigned, wrongly signed and replayed frames")
     p.add_argument("--duration", type=float, metavar="S", help="stop after S simulated seconds")

@@ -225,9 +225,9 @@ def test_projection_bounds_raise_the_alarm(tmp_path):
 def _variant(tmp_path, name: str, **overrides) -> object:
     import yaml
 
-    from quad_offboard.config import CONFIG_ROOT, load_yaml
+    from quad_offboard.config import load_yaml, resolve_config
 
-    data = load_yaml(CONFIG_ROOT / "controllers" / "recommended.yaml")
+    data = load_yaml(resolve_config("recommended", "controllers"))
     data.update(overrides)
     p = tmp_path / f"{name}.yaml"
     p.write_text(yaml.safe_dump(data))

@@ -22,9 +22,9 @@ EST = load_vehicle("paper")
 
 
 def preset():
-    from quad_offboard.config import CONFIG_ROOT
+    from quad_offboard.config import resolve_config
 
-    return load_yaml(CONFIG_ROOT / "controllers" / "pid.yaml")
+    return load_yaml(resolve_config("pid", "controllers"))
 
 
 def run(reference, duration, kind="thrust-torque", position=(0.0, 0.0, 0.0), psi_deg=0.0):

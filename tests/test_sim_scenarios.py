@@ -4,11 +4,11 @@ reported with the key to fix."""
 import numpy as np
 import pytest
 
-from quad_offboard.config import CONFIG_ROOT, ConfigError
+from quad_offboard.config import ConfigError, bundled_names
 from quad_offboard.scenario import disturbance_at, load_scenario
 from quad_offboard.trajectories import parse_reference
 
-ALL = sorted(p.stem for p in (CONFIG_ROOT / "scenarios").glob("*.yaml"))
+ALL = bundled_names("scenarios")
 
 
 def test_bundled_set():

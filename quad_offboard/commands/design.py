@@ -101,7 +101,7 @@ def parse_numbers(kind: str, positive: bool = False, negative: bool = False):
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--vehicle", default="paper", metavar="FILE",
-                        help="vehicle parameters: a name under config/vehicles/ or a YAML path "
+                        help="vehicle parameters: a bundled name or a YAML path "
                         "(default: paper)")
     parser.add_argument("--operating-point", type=parse_operating_point, default={}, metavar="KEY=VAL,...",
                         help="linearisation point; keys: "

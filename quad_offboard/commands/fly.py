@@ -17,7 +17,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--connect", required=True, metavar="URL",
                         help="udpin://127.0.0.1:14540, udpout://HOST:PORT, tcp://HOST:PORT or serial:///dev/X:BAUD")
     parser.add_argument("--signing-key", type=Path, metavar="FILE",
-                        help="MAVLink 2 signing key file (`quad-offboard keygen FILE`; the autopilot has the "
+                        help="MAVLink 2 signing key file (made by quad-offboard keygen FILE; the autopilot has the "
                         "same key): every frame sent is signed")
     parser.add_argument("--require-signing", action="store_true",
                         help="with --signing-key: refuse unsigned, wrongly signed and replayed autopilot traffic")
@@ -27,9 +27,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def add_flight_arguments(parser: argparse.ArgumentParser, scenario_default: str | None = None) -> None:
     """The flags ``fly`` and ``demo`` share."""
     parser.add_argument("--scenario", required=scenario_default is None, default=scenario_default,
-                        metavar="NAME-OR-FILE", help="scenario under config/scenarios/ or a YAML path")
+                        metavar="NAME-OR-FILE",
+                        help="a bundled scenario (e.g. circle; a wrong name lists them) or a YAML path")
     parser.add_argument("--config", default="default", metavar="NAME-OR-FILE",
-                        help="fly configuration under config/fly/ (limits, geofence, timeouts)")
+                        help="fly configuration (limits, geofence, timeouts): a bundled name "
+                             "(default) or a YAML path")
     parser.add_argument("--controller", metavar="PRESET", help="controller preset (default: recommended)")
     parser.add_argument("--output", choices=("thrust-torque", "rates"),
                         help="thrust-torque: SET_ACTUATOR_CONTROL_TARGET; "

@@ -35,7 +35,7 @@ UNITS = {"_s": "s", "_m": "m", "_pct": "%"}
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("scenario",
-                   help="scenario name under config/scenarios/ (e.g. elevation, circle) or a YAML path")
+                   help="a bundled scenario (e.g. elevation, circle; a wrong name lists them) or a YAML path")
     p.add_argument("--controller", default="recommended",
                    help="controller preset: recommended, paper, fixed, pid or a YAML path "
                         "(default: recommended)")
