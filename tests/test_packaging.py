@@ -47,31 +47,47 @@ def _clean_env(**extra: str) -> dict[str, str]:
     return env
 
 
+def _copy_sources(dest: Path) -> Path:
+    dest.mkdir()
+    for name in SOURCES:
+        if (ROOT / name).is_dir():
+            shutil.copytree(ROOT / name, dest / name, ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
+        else:
+            shutil.copy2(ROOT / name, dest / name)
+    return dest
+
+
+def _make_venv(venv: Path, cwd: Path) -> tuple[Path, Path]:
+    """A fresh venv that borrows this environment's packages (pip, setuptools, numpy, ...): its python
+    and its site-packages. No pip of its own (ensurepip would add an older setuptools ahead of ours)."""
+    env = _clean_env()
+    _run([sys.executable, "-m", "venv", "--system-site-packages", "--without-pip", str(venv)], cwd=cwd, env=env)
+    python = venv / "bin" / "python"
+    site = Path(_run([str(python), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
+                     cwd=cwd, env=env).stdout.strip())
+    deps = dict.fromkeys(sysconfig.get_paths()[k] for k in ("purelib", "platlib"))
+    (site / "_test_dependencies.pth").write_text("".join(f"{d}\n" for d in deps))
+    return python, site
+
+
+def _pip_install(python: Path, *args: str, cwd: Path) -> None:
+    _run([str(python), "-m", "pip", "install", "--no-deps", "--no-index", "--disable-pip-version-check", *args],
+         cwd=cwd, env=_clean_env())
+
+
 @pytest.fixture(scope="module")
 def installed(tmp_path_factory) -> dict[str, Path]:
     """Build the wheel offline and install it into a fresh venv; the paths of what was made."""
     pytest.importorskip("build", reason="the test extra (pip install -e '.[test]') provides build")
     tmp = tmp_path_factory.mktemp("packaging")
-    src, dist, venv, run = tmp / "src", tmp / "dist", tmp / "venv", tmp / "run"
-    src.mkdir()
-    for name in SOURCES:
-        if (ROOT / name).is_dir():
-            shutil.copytree(ROOT / name, src / name, ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
-        else:
-            shutil.copy2(ROOT / name, src / name)
-    env = _clean_env()
-    _run([sys.executable, "-m", "build", "--no-isolation", "--outdir", str(dist), str(src)], cwd=tmp, env=env)
+    src, dist, run = _copy_sources(tmp / "src"), tmp / "dist", tmp / "run"
+    _run([sys.executable, "-m", "build", "--no-isolation", "--outdir", str(dist), str(src)], cwd=tmp,
+         env=_clean_env())
     wheels = sorted(dist.glob("quad_offboard-*.whl"))
     assert len(wheels) == 1, f"expected one wheel in {dist}: {sorted(p.name for p in dist.iterdir())}"
-
-    _run([sys.executable, "-m", "venv", "--system-site-packages", str(venv)], cwd=tmp, env=env)
-    python = venv / "bin" / "python"
-    site = Path(_run([str(python), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
-                     cwd=tmp, env=env).stdout.strip())
-    deps = dict.fromkeys(sysconfig.get_paths()[k] for k in ("purelib", "platlib"))
-    (site / "_test_dependencies.pth").write_text("".join(f"{d}\n" for d in deps))
-    _run([str(python), "-m", "pip", "install", "--no-deps", "--no-index", "--ignore-installed",
-          "--disable-pip-version-check", str(wheels[0])], cwd=tmp, env=env)
+    venv = tmp / "venv"
+    python, site = _make_venv(venv, tmp)
+    _pip_install(python, "--ignore-installed", str(wheels[0]), cwd=tmp)
     run.mkdir()
     return {"wheel": wheels[0], "venv": venv, "site": site, "run": run, "tmp": tmp}
 
@@ -81,6 +97,12 @@ def _venv_env(installed: dict[str, Path]) -> dict[str, str]:
     # numba's cache away from the user's: the installed kernels have their own paths anyway
     return _clean_env(PATH=f"{bin_dir}{os.pathsep}{os.environ.get('PATH', '')}", VIRTUAL_ENV=str(installed["venv"]),
                       XDG_CACHE_HOME=str(installed["tmp"] / "cache"))
+
+
+def _imported_files(python: Path, cwd: Path, env: dict[str, str]) -> list[str]:
+    code = ("import json, quad_offboard, sitl, quad_offboard.config as c; "
+            "print(json.dumps([quad_offboard.__file__, sitl.__file__, str(c.bundled_root())]))")
+    return json.loads(_run([str(python), "-c", code], cwd=cwd, env=env).stdout)
 
 
 def test_the_wheel_holds_every_module_and_every_bundled_file(installed):
@@ -96,10 +118,7 @@ def test_the_wheel_holds_every_module_and_every_bundled_file(installed):
 
 
 def test_the_installed_package_is_the_one_imported(installed):
-    code = ("import json, quad_offboard, sitl, quad_offboard.config as c; "
-            "print(json.dumps([quad_offboard.__file__, sitl.__file__, str(c.bundled_root())]))")
-    files = json.loads(_run([str(installed["venv"] / "bin" / "python"), "-c", code], cwd=installed["run"],
-                            env=_venv_env(installed)).stdout)
+    files = _imported_files(installed["venv"] / "bin" / "python", installed["run"], _venv_env(installed))
     site = installed["site"].resolve()
     for f in files:
         assert Path(f).resolve().is_relative_to(site), f"{f} is not from the new venv ({site})"
@@ -142,3 +161,22 @@ def test_sitl_help_from_elsewhere(installed):
     assert out.startswith("usage: quad-sitl") and "--flavour" in out and "``" not in out
     top = _run([str(installed["venv"] / "bin" / "quad-offboard"), "--help"], cwd=run, env=env).stdout
     assert top.startswith("usage: quad-offboard") and "simulate" in top and "``" not in top
+
+
+def test_an_editable_install_reads_the_source_tree(tmp_path):
+    """``pip install -e .`` (the README's and CI's install): the bundled names are the tree's config/ as
+    edited, with no reinstall."""
+    src, run = _copy_sources(tmp_path / "src"), tmp_path / "run"
+    run.mkdir()
+    python, _ = _make_venv(tmp_path / "venv", tmp_path)
+    _pip_install(python, "--no-build-isolation", "-e", str(src), cwd=tmp_path)
+    env = _clean_env(PATH=f"{python.parent}{os.pathsep}{os.environ.get('PATH', '')}",
+                     VIRTUAL_ENV=str(tmp_path / "venv"), XDG_CACHE_HOME=str(tmp_path / "cache"))
+    files = _imported_files(python, run, env)
+    assert Path(files[0]).resolve() == (src / "quad_offboard" / "__init__.py").resolve()
+    assert Path(files[2]).resolve() == (src / "config").resolve()
+    shutil.copy2(src / "config" / "scenarios" / "hover.yaml", src / "config" / "scenarios" / "my-hover.yaml")
+    bad = _run([str(python.parent / "quad-offboard"), "simulate", "circel"], cwd=run, env=env, check=False)
+    assert bad.returncode == 2 and "'circle'" in bad.stderr and "my-hover" in bad.stderr
+    out = _run([str(python.parent / "quad-offboard"), "design"], cwd=run, env=env).stdout
+    assert "det K_p" in out
