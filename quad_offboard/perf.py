@@ -42,7 +42,14 @@ from typing import Any
 
 import numpy as np
 
-RESULTS = Path(__file__).resolve().parent.parent / "bench" / "results"
+
+def results_dir() -> Path:
+    """Where the benchmarks write by default: ``bench/results`` of the source checkout the package runs
+    from, or ``bench/results`` under the working directory for an installed package (not site-packages)."""
+    checkout = Path(__file__).resolve().parent.parent
+    if (checkout / "pyproject.toml").is_file() and (checkout / "bench").is_dir():
+        return checkout / "bench" / "results"
+    return Path.cwd() / "bench" / "results"
 
 
 def _pct(values: list[float], q: float) -> float:
@@ -327,7 +334,7 @@ def run(args: argparse.Namespace) -> int:
     m = doc["machine"]
     print(f"machine: {m['cpu_model']}, {m['cores']} cores, python {m['python']}, numpy {m['numpy']}, "
           f"numba {m['numba']}, load {m['loadavg_1min']:.2f}")
-    out = args.json or (RESULTS / "bench.json")
+    out = args.json or (results_dir() / "bench.json")
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(doc, indent=2, default=str) + "\n")
     print(f"written {out}")

@@ -43,10 +43,9 @@ from pathlib import Path
 
 import numpy as np
 
+from quad_offboard.perf import results_dir
 from quad_offboard.service.sitl_process import start_sitl
 
-#: ``bench/results`` of the checkout (the package sits next to ``bench/``)
-RESULTS = Path(__file__).resolve().parents[2] / "bench" / "results"
 KEYS = ("loop_jitter_p50_ms", "loop_jitter_p99_ms", "loop_jitter_max_ms", "latency_p50_ms", "latency_p99_ms",
         "latency_max_ms", "compute_p50_ms", "compute_p99_ms", "loop_overruns")
 
@@ -168,7 +167,7 @@ def realtime(args: argparse.Namespace) -> int:
         "before": BEFORE, "machine": machine(),
     }
     name = args.out or ("bench_fly_lockstep.json" if args.lockstep else "bench_fly.json")
-    out = RESULTS / name
+    out = results_dir() / name
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(result, indent=2) + "\n")
     print(f"bench_fly {mode}: {args.duration:g} s at {args.rate:g} Hz ({args.output}, {args.controller}"
@@ -195,7 +194,7 @@ def rates_circle(args: argparse.Namespace) -> int:
         print(f"  circle, --output rates, {preset:<12} RMS last 4 s "
               f"{'-' if rms is None else f'{rms * 1e3:.3f} mm'}, altitude RMS "
               f"{'-' if alt is None else f'{alt * 1e3:.3f} mm'}, exit {code}, failsafe {r['failsafe']}")
-    out = RESULTS / "bench_fly_rates_circle.json"
+    out = results_dir() / "bench_fly_rates_circle.json"
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps({"benchmark": "bench_fly rates circle (lockstep, SITL rate loop)",
                                "results": rows, "machine": machine()}, indent=2) + "\n")
@@ -244,7 +243,7 @@ def agreement(args: argparse.Namespace) -> int:
                     worst = max(worst, abs(rel))
             print(f"    {key:<24} simulate {ref:<12.6g} fly {got if got is None else f'{got:<12.6g}'} "
                   f"{'' if rel is None else f'{100 * rel:+.4f} %'}")
-    out = RESULTS / "bench_fly_agreement.json"
+    out = results_dir() / "bench_fly_agreement.json"
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps({"benchmark": "fly --lockstep vs simulate", "controller": args.controller,
                                "worst_rel_diff": worst_any, "worst_rel_diff_beyond_0.2mm": worst,
