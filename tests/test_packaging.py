@@ -163,6 +163,18 @@ def test_sitl_help_from_elsewhere(installed):
     assert top.startswith("usage: quad-offboard") and "simulate" in top and "``" not in top
 
 
+def test_the_readme_demo_from_elsewhere(installed):
+    """The installed app starts the installed SITL as a child and flies the circle over MAVLink on
+    127.0.0.1 (lockstep, so the figures do not depend on the machine's load)."""
+    env, run = _venv_env(installed), installed["run"]
+    _run([str(installed["venv"] / "bin" / "quad-offboard"), "demo", "--lockstep", "--headless", "--log",
+          str(run / "demo-log"), "--json", "demo.json"], cwd=run, env=env)
+    doc = json.loads((run / "demo.json").read_text())
+    assert doc["completed"] is True and doc["exit_code"] == 0 and doc["failsafe"] is None
+    assert doc["scenario"] == "circle" and doc["diverged"] is False and doc["ticks"] > 0
+    assert (run / "demo-log" / "controller_log.csv").is_file()
+
+
 def test_an_editable_install_reads_the_source_tree(tmp_path):
     """``pip install -e .`` (the README's and CI's install): the bundled names are the tree's config/ as
     edited, with no reinstall."""
