@@ -20,7 +20,7 @@ from pathlib import Path
 from rich.console import Console
 from rich.table import Table
 
-from quad_offboard.config import ConfigError, bundled_names
+from quad_offboard.config import ConfigError, config_names
 from quad_offboard.control.factory import build_controller
 from quad_offboard.metrics import compute_metrics
 from quad_offboard.scenario import load_scenario
@@ -36,7 +36,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenarios", nargs="+", default=list(PAPER_SCENARIOS))
     ap.add_argument("--controllers", nargs="+",
-                    default=bundled_names("controllers"))
+                    default=config_names("controllers"))
     ap.add_argument("--plant", default="thrust-torque", choices=("thrust-torque", "rates"))
     ap.add_argument("--rate", type=float, default=250.0)
     ap.add_argument("--out", type=Path, default=Path(__file__).parent / "results" / "bench_sim.json")

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from quad_offboard.config import bundled_names
+from quad_offboard.config import config_names
 from quad_offboard.control.factory import build_controller, design_plant
 from quad_offboard.design import nominal_design
 from quad_offboard.design.closed_loop import closed_loop_poles, gc_deviation
@@ -374,7 +374,7 @@ def plot_traces(out_dir: Path, suffix: str = "") -> list[Path]:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument(
-        "--scenarios", nargs="+", default=bundled_names("scenarios")
+        "--scenarios", nargs="+", default=config_names("scenarios")
     )
     ap.add_argument("--plant", default="thrust-torque", choices=("thrust-torque", "rates"))
     ap.add_argument("--md", type=Path, default=None,

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from quad_offboard.config import bundled_names
+from quad_offboard.config import config_names
 from quad_offboard.control.factory import build_controller
 from quad_offboard.metrics import path_metrics
 from quad_offboard.scenario import load_scenario
@@ -58,7 +58,7 @@ def _mm(v: float | None) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    bundled = bundled_names("scenarios")
+    bundled = config_names("scenarios")
     ap.add_argument("--scenarios", nargs="+", default=bundled)
     ap.add_argument("--presets", nargs="+", default=list(PRESETS))
     ap.add_argument("--out", type=Path, default=OUT)

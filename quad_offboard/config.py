@@ -74,16 +74,16 @@ def bundled_root() -> Path:
         "pip install . in its source tree) or pass YAML file paths instead of names")
 
 
-def bundled_kinds() -> list[str]:
+def config_kinds() -> list[str]:
     """The kinds of bundled configuration (``vehicles``, ``controllers``, ``scenarios``, ...)."""
     return sorted(p.name for p in bundled_root().iterdir() if p.is_dir() and not p.name.startswith(("_", ".")))
 
 
-def bundled_names(kind: str) -> list[str]:
+def config_names(kind: str) -> list[str]:
     """Names of the bundled configurations of *kind* (the YAML files of ``config/<kind>/``, sorted)."""
     folder = bundled_root() / kind
     if not folder.is_dir():
-        raise ConfigError(f"no bundled configuration kind {kind!r}; known: {', '.join(bundled_kinds())}")
+        raise ConfigError(f"no bundled configuration kind {kind!r}; known: {', '.join(config_kinds())}")
     return sorted(p.stem for p in folder.glob("*.yaml"))
 
 
@@ -101,7 +101,7 @@ def resolve_config(name_or_path: str | Path, kind: str) -> Path:
         if not p.is_file():
             raise ConfigError(f"{p}: no such file" if not p.exists() else f"{p}: not a file")
         return p
-    known = bundled_names(kind)
+    known = config_names(kind)
     if text in known:
         return bundled_root() / kind / f"{text}.yaml"
     hint = difflib.get_close_matches(text, known, n=1)
@@ -218,8 +218,3 @@ def build_dataclass(cls: type[T], data: Mapping[str, Any], where: str = "") -> T
         if isinstance(exc, ConfigError):
             raise
         raise ConfigError(f"{where or cls.__name__}: {exc}") from exc
-
-
-def config_names(kind: str) -> list[str]:
-    """The names of the bundled configurations of *kind* (``scenarios``, ``vehicles``, ...), sorted."""
-    return sorted(q.stem for q in (CONFIG_ROOT / kind).glob("*.yaml"))

@@ -9,14 +9,14 @@ import math
 import numpy as np
 import pytest
 
-from quad_offboard.config import bundled_names
+from quad_offboard.config import config_names
 from quad_offboard.control import build_controller
 from quad_offboard.metrics import compute_metrics
 from quad_offboard.scenario import load_scenario
 from quad_offboard.sim.closed_loop import simulate
 from quad_offboard.vehicle.params import load_vehicle
 
-SCENARIOS = bundled_names("scenarios")
+SCENARIOS = config_names("scenarios")
 
 
 def flown(scenario: str, preset: str, plant_kind: str = "thrust-torque", sc=None):

@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from quad_offboard.config import ConfigError, bundled_kinds, bundled_names, bundled_root, load_yaml, resolve_config
+from quad_offboard.config import ConfigError, bundled_root, config_kinds, config_names, load_yaml, resolve_config
 from quad_offboard.control.factory import load_preset
 from quad_offboard.scenario import load_scenario
 from quad_offboard.service.config import load_fly_config
@@ -33,17 +33,17 @@ LOADERS = {
 }
 
 
-def test_bundled_kinds_are_the_subdirectories_of_config():
+def test_config_kinds_are_the_subdirectories_of_config():
     # any subdirectory of config/ is a kind: one added later needs no change to the resolver
-    assert set(LOADERS) <= set(bundled_kinds())
+    assert set(LOADERS) <= set(config_kinds())
     if (ROOT / "pyproject.toml").is_file():
         on_disk = sorted(p.name for p in (ROOT / "config").iterdir() if p.is_dir() and not p.name.startswith("_"))
-        assert bundled_kinds() == on_disk
+        assert config_kinds() == on_disk
 
 
 @pytest.mark.parametrize("kind", sorted(LOADERS))
 def test_every_bundled_name_resolves_and_loads(kind):
-    names = bundled_names(kind)
+    names = config_names(kind)
     assert names, f"no bundled {kind}"
     for name in names:
         path = resolve_config(name, kind)
@@ -53,11 +53,11 @@ def test_every_bundled_name_resolves_and_loads(kind):
 
 
 def test_the_defaults_the_commands_use_are_bundled():
-    assert {"paper"} <= set(bundled_names("vehicles"))
-    assert {"paper", "recommended", "fixed", "pid"} <= set(bundled_names("controllers"))
-    assert {"circle", "elevation", "hover"} <= set(bundled_names("scenarios"))
-    assert {"default", "px4", "ardupilot"} <= set(bundled_names("sitl"))
-    assert {"default"} <= set(bundled_names("fly"))
+    assert {"paper"} <= set(config_names("vehicles"))
+    assert {"paper", "recommended", "fixed", "pid"} <= set(config_names("controllers"))
+    assert {"circle", "elevation", "hover"} <= set(config_names("scenarios"))
+    assert {"default", "px4", "ardupilot"} <= set(config_names("sitl"))
+    assert {"default"} <= set(config_names("fly"))
 
 
 def _heavier_paper(dest: Path) -> float:
@@ -95,7 +95,7 @@ def test_an_unknown_name_lists_the_known_ones():
         load_scenario("circel")
     msg = str(err.value)
     assert msg.startswith("no scenario named 'circel'; known: ")
-    for name in bundled_names("scenarios"):
+    for name in config_names("scenarios"):
         assert name in msg
     assert "did you mean 'circle'?" in msg
     with pytest.raises(ConfigError, match=r"no vehicle named 'zzz'; known: paper.*path of a YAML file"):

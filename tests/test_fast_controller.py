@@ -16,7 +16,7 @@ import sys
 import numpy as np
 import pytest
 
-from quad_offboard.config import bundled_names
+from quad_offboard.config import config_names
 from quad_offboard.control import build_controller
 from quad_offboard.control.base import ControlOutput
 from quad_offboard.control.fast import FastMRACController
@@ -130,7 +130,7 @@ def test_plain_path_without_numba_is_the_readable_controller():
 
 
 def _scenarios() -> list[str]:
-    return bundled_names("scenarios")
+    return config_names("scenarios")
 
 
 def _scenario_cases() -> list[tuple[str, str, str]]:

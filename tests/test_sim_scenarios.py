@@ -4,11 +4,11 @@ reported with the key to fix."""
 import numpy as np
 import pytest
 
-from quad_offboard.config import ConfigError, bundled_names
+from quad_offboard.config import ConfigError, config_names
 from quad_offboard.scenario import disturbance_at, load_scenario
 from quad_offboard.trajectories import parse_reference
 
-ALL = bundled_names("scenarios")
+ALL = config_names("scenarios")
 
 
 def test_bundled_set():
