@@ -54,12 +54,16 @@ class EstimatorFrame:
         event = None
         if time_s > self._prev_t:
             if self._prev is not None:
-                counted = reset_counter is not None and self._prev_counter is not None \
-                    and reset_counter != self._prev_counter
-                jump = detect_reset(self._prev, self._prev_t, x, time_s, counted, self.limits)
-                if jump is not None:
-                    self.shift = self.shift.then(jump)
-                    event = ResetEvent(time_s, jump, counted)
-                    self.events.append(event)
-            self._prev, self._prev_t, self._prev_counter = np.array(x, float), time_s, reset_counter
+                counting = reset_counter is not None and self._prev_counter is not None
+                counted = counting and reset_counter != self._prev_counter
+                # an autopilot that counts its resets (PX4's ODOMETRY) is believed: the jump test, a few
+                # microseconds of small-array arithmetic per tick, runs only for those that do not
+                if counted or not counting:
+                    jump = detect_reset(self._prev, self._prev_t, x, time_s, counted, self.limits)
+                    if jump is not None:
+                        self.shift = self.shift.then(jump)
+                        event = ResetEvent(time_s, jump, counted)
+                        self.events.append(event)
+            # the telemetry's samples are read-only and never reused: keeping the reference is safe
+            self._prev, self._prev_t, self._prev_counter = x, time_s, reset_counter
         return (x if self.shift.identity else self.shift.to_flight(x)), event
