@@ -7,6 +7,7 @@ import asyncio
 import contextlib
 import logging
 import sys
+from collections.abc import AsyncIterator
 from pathlib import Path
 
 from quad_offboard.config import ConfigError
@@ -67,8 +68,10 @@ def teardown_logging(handlers: list[logging.Handler]) -> None:
         h.close()
 
 
-async def fly_async(req: FlyRequest, controller_factory=None) -> FlightResult:
-    """Open the link, run one flight, close everything (the .tlog and logs are flushed on every exit)."""
+@contextlib.asynccontextmanager
+async def open_link(req: FlyRequest) -> AsyncIterator[tuple[MavlinkConnection, AutopilotSession, TelemetryState]]:
+    """The link of one flight: connection (+ .tlog, signing), autopilot session and telemetry, closed on
+    every exit (``fly`` and :mod:`quad_offboard.api` share it)."""
     tlog = req.log_dir / "flight.tlog" if req.log_dir else None
     if tlog is not None:  # one flight per --log DIR, like controller_log.csv and fly.log (the writer appends)
         tlog.unlink(missing_ok=True)
@@ -91,24 +94,31 @@ async def fly_async(req: FlyRequest, controller_factory=None) -> FlightResult:
     try:
         async with AutopilotSession(conn) as session:
             telemetry = TelemetryState(session)
-            runner = FlightRunner(req, conn, session, telemetry, controller_factory)
-            remove_signals = install_signal_handlers(runner)
-            dash = None
             try:
-                if req.dashboard:
-                    from quad_offboard.service.dashboard_feed import open_dashboard
-                    dash = await open_dashboard(runner)
-                result = await runner.run()
+                yield conn, session, telemetry
             finally:
-                if dash is not None:
-                    with contextlib.suppress(Exception):
-                        await dash.__aexit__(None, None, None)
-                remove_signals()
                 telemetry.close()
-            return result
     finally:
         with contextlib.suppress(Exception):
             await conn_cm.__aexit__(None, None, None)
+
+
+async def fly_async(req: FlyRequest, controller_factory=None) -> FlightResult:
+    """Open the link, run one flight, close everything (the .tlog and logs are flushed on every exit)."""
+    async with open_link(req) as (conn, session, telemetry):
+        runner = FlightRunner(req, conn, session, telemetry, controller_factory)
+        remove_signals = install_signal_handlers(runner)
+        dash = None
+        try:
+            if req.dashboard:
+                from quad_offboard.service.dashboard_feed import open_dashboard
+                dash = await open_dashboard(runner)
+            return await runner.run()
+        finally:
+            if dash is not None:
+                with contextlib.suppress(Exception):
+                    await dash.__aexit__(None, None, None)
+            remove_signals()
 
 
 def run_flight(req: FlyRequest, controller_factory=None) -> FlightResult:

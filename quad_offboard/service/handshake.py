@@ -3,7 +3,10 @@
 PX4 (1.14+): setpoints already streaming above 2 Hz for at least 1 s, then MAV_CMD_DO_SET_MODE
 (base CUSTOM_MODE_ENABLED, main mode 6 OFFBOARD), then arm (MAV_CMD_COMPONENT_ARM_DISARM); both
 are confirmed in the HEARTBEAT (custom_mode = 6 << 16 and SAFETY_ARMED), never in the ACK alone.
-ArduPilot Copter: GUIDED_NOGPS (custom mode 20) with SET_ATTITUDE_TARGET, then arm.
+ArduPilot Copter: GUIDED_NOGPS (custom mode 20) with SET_ATTITUDE_TARGET, then arm. From the ground
+(:func:`guided_takeoff`): GUIDED (4), arm, MAV_CMD_NAV_TAKEOFF (param7: altitude above home, m), the
+climb flown by the autopilot, then GUIDED_NOGPS for the loop (ArduCopter takes off only on that command:
+in GUIDED a landed vehicle ignores position targets, and an attitude target replaces the take-off).
 
 Hand back: *hold* (PX4 AUTO.LOITER = main 4 / sub 3, ArduPilot LOITER 5) or *land* (PX4 AUTO.LAND
 = 4 / 6, ArduPilot LAND 9), again confirmed in the heartbeat.
@@ -27,6 +30,7 @@ PX4_MAIN_AUTO = 4
 PX4_MAIN_OFFBOARD = 6
 PX4_SUB_LOITER = 3
 PX4_SUB_LAND = 6
+COPTER_GUIDED = 4
 COPTER_GUIDED_NOGPS = 20
 COPTER_LOITER = 5
 COPTER_LAND = 9
@@ -121,6 +125,26 @@ async def engage(session, flavour: Flavour, confirm_timeout: float = 3.0) -> Non
         await arm(session, True, confirm_timeout=confirm_timeout)
     if not in_mode(session.heartbeat, mode, flavour):
         raise HandshakeError(f"armed, but the vehicle left {mode.name} (mode now {session.heartbeat.mode})")
+
+
+def guided_mode() -> ModeTarget:
+    """ArduCopter's GUIDED, where MAV_CMD_NAV_TAKEOFF is flown."""
+    return ModeTarget("GUIDED", COPTER_GUIDED)
+
+
+async def guided_takeoff(session, altitude_m: float, confirm_timeout: float = 3.0) -> None:
+    """ArduCopter: GUIDED, arm, MAV_CMD_NAV_TAKEOFF to *altitude_m* above home (each confirmed or
+    refused with :class:`HandshakeError`); the autopilot then climbs on its own."""
+    flavour: Flavour = "ardupilot"
+    await set_mode(session, guided_mode(), flavour, confirm_timeout)
+    if not session.heartbeat.armed:
+        await arm(session, True, confirm_timeout=confirm_timeout)
+    result = await session.command_long(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, float("nan"), float("nan"),
+                                        float("nan"), float(altitude_m))
+    if result != mavlink.MAV_RESULT_ACCEPTED:
+        raise HandshakeError(f"the autopilot refused MAV_CMD_NAV_TAKEOFF to {altitude_m:g} m: "
+                             f"{result_name(result)}")
+    log.info("take-off to %.2f m accepted (GUIDED)", altitude_m)
 
 
 async def hand_back(session, flavour: Flavour, action: HandBack, confirm_timeout: float = 2.0) -> bool:

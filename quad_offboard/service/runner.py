@@ -792,16 +792,17 @@ class FlightRunner:
             raise FlightAbort(EXIT_ERROR, f"controller period {self.controller.period_s} s does not match "
                               f"--rate {cfg.rate_hz:g} Hz")
         if -x[2] < cfg.takeoff.ground_altitude_m:
-            if self.flavour != "px4":
-                raise FlightAbort(EXIT_HANDSHAKE, "the vehicle is on the ground: take off to the scenario "
-                                  "origin (e.g. GUIDED takeoff) before flying offboard on ArduPilot")
             self.phase = "takeoff"
             self.note(logging.INFO, "on the ground (altitude %.2f m): will climb to the scenario's start "
                       "point first", -x[2])
 
     async def engage(self) -> None:
-        """Stream, switch to OFFBOARD/GUIDED_NOGPS and arm (confirmed in the heartbeat)."""
+        """Stream, switch to OFFBOARD/GUIDED_NOGPS and arm (confirmed in the heartbeat); ArduPilot on the
+        ground: the GUIDED take-off first (:meth:`_guided_takeoff`)."""
         takeoff = self.phase == "takeoff"
+        if takeoff and self.flavour == "ardupilot":
+            await self._guided_takeoff()
+            return
         stream_ticks = int(math.ceil(self.cfg.prearm_stream_s * self.cfg.rate_hz))
         self.note(logging.INFO, "streaming %s setpoints for %.1f s before %s",
                   "position" if takeoff else "safe", self.cfg.prearm_stream_s,
@@ -834,6 +835,67 @@ class FlightRunner:
             await self._until_stop(self._climb())
         if not self.stop_event.is_set():
             self.phase = "control"
+
+    async def _guided_takeoff(self) -> None:
+        """ArduCopter from the ground: GUIDED, arm, MAV_CMD_NAV_TAKEOFF to the start point's altitude, the
+        autopilot's climb, a position target to the start point in GUIDED, then GUIDED_NOGPS for the loop.
+
+        No attitude target may go while GUIDED flies the take-off (it would replace it), so in real time
+        nothing is sent during the climb; in lockstep each tick of the bundled SITL is answered with the
+        start point as a position target (what the take-off flies). Leaving GUIDED or disarming meanwhile
+        is a takeover (exit 6), as in the loop."""
+        lockstep = self.req.lockstep
+        alt = float(-self.takeoff_target[2])
+        self.note(logging.INFO, "taking off in GUIDED to %.2f m (MAV_CMD_NAV_TAKEOFF), then GUIDED_NOGPS", alt)
+        self.phase = "paused" if lockstep else "idle"
+        try:
+            await self._until_stop(handshake.guided_takeoff(self.session, alt, self.cfg.confirm_timeout_s))
+        except handshake.HandshakeError as exc:
+            self.phase = "stream" if lockstep else "idle"
+            raise FlightAbort(EXIT_HANDSHAKE, f"handshake failed: {exc}") from exc
+        except TimeoutError as exc:
+            raise FlightAbort(EXIT_LINK_LOST, "handshake failed: the autopilot did not answer "
+                              f"({exc or 'no COMMAND_ACK'})") from exc
+        if self.stop_event.is_set():
+            return
+        guided = handshake.guided_mode()
+
+        async def climb() -> None:
+            while True:  # vertical climb by the autopilot; then the start point as a GUIDED position target
+                await asyncio.sleep(0.05)
+                hb = self.session.heartbeat
+                if not hb.armed or not handshake.in_mode(hb, guided, "ardupilot"):
+                    raise FlightAbort(EXIT_TAKEOVER, f"take-off interrupted: the autopilot left GUIDED (now "
+                                      f"{hb.mode}{'' if hb.armed else ', disarmed'}); nothing commanded since")
+                x = self.telemetry.x_p
+                if self.phase == "idle" and x is not None and \
+                        abs(x[2] - self.takeoff_target[2]) < self.cfg.takeoff.tolerance_m:
+                    self.phase = "hold-position"
+
+        self.phase = "hold-position" if lockstep else "idle"
+        watch = asyncio.ensure_future(climb())
+        reach = asyncio.ensure_future(self._until_stop(self._climb()))
+        try:
+            await asyncio.wait({watch, reach}, return_when=asyncio.FIRST_COMPLETED)
+        finally:
+            for task in (watch, reach):
+                task.cancel()
+                with contextlib.suppress(asyncio.CancelledError):
+                    await task
+        if self.stop_event.is_set():
+            return
+        if lockstep:
+            self.phase = "paused"  # vehicle time stands still while the mode changes
+        try:
+            await self._until_stop(handshake.set_mode(self.session, handshake.offboard_mode("ardupilot"),
+                                                      "ardupilot", self.cfg.confirm_timeout_s))
+        except handshake.HandshakeError as exc:
+            raise FlightAbort(EXIT_HANDSHAKE, f"handshake failed: {exc}") from exc
+        if self.stop_event.is_set():
+            return
+        self.engaged = True
+        self.note(logging.INFO, "armed and in GUIDED_NOGPS (heartbeat)")
+        self.phase = "control"
 
     async def _climb(self) -> None:
         cfg = self.cfg.takeoff

@@ -78,7 +78,8 @@ class TargetLimits:
     """Bounds the generated reference respects (norms of the NED vectors; the heading separately).
 
     The MRAC follows its reference model, so these are the vehicle's motion limits too: a 2 m target
-    step at the defaults takes about 3.9 s, at most 1 m/s, 1 m/s^2.
+    step at the defaults takes 4.92 s (the speed limit binds: a degree-9 rest-to-rest transfer peaks at
+    2.46 times its mean speed).
     """
 
     speed_m_s: float = 1.0
@@ -267,8 +268,8 @@ class TargetGenerator(Trajectory):
 
     >>> gen = TargetGenerator((0.0, 0.0, -2.0), yaw=0.0)
     >>> arrival = gen.set_target((2.0, 0.0, -2.0))
-    >>> round(arrival, 2), gen.state(arrival)[0, 0]
-    (3.89, 2.0)
+    >>> round(float(arrival), 2), float(gen.state(arrival)[0, 0])
+    (4.92, 2.0)
     """
 
     def __init__(self, position, yaw: float = 0.0, limits: TargetLimits | None = None, t0: float = 0.0) -> None:
@@ -335,11 +336,12 @@ class TargetGenerator(Trajectory):
         self.revision += 1
 
     def set_target(self, position, yaw: float | None = None, velocity=(0.0, 0.0, 0.0),
-                   yaw_rate: float = 0.0) -> float:
+                   yaw_rate: float = 0.0, limits: TargetLimits | None = None) -> float:
         """Fly to *position* (NED m) and heading *yaw* (rad; None: keep the current target heading),
         arriving with *velocity* (a moving target, extrapolated afterwards for ``coast_s``) from the
-        reference's state at :attr:`t_now`. Returns the arrival time. Raises ValueError on a
-        non-finite value or a target velocity above the speed limit."""
+        reference's state at :attr:`t_now`, within *limits* (default: the generator's). Returns the
+        arrival time. Raises ValueError on a non-finite value or a target velocity above the speed limit."""
+        lim = limits or self.limits
         t0 = self.t_now
         start = self.state(t0)
         pos = np.asarray(position, float).reshape(3)
@@ -349,9 +351,9 @@ class TargetGenerator(Trajectory):
         if not np.all(np.isfinite(values)):
             raise ValueError(f"target must be finite: position {pos.tolist()}, velocity {vel.tolist()}, "
                              f"yaw {psi}, yaw rate {yaw_rate}")
-        if np.linalg.norm(vel) > self.limits.speed_m_s + 1e-9:
+        if np.linalg.norm(vel) > lim.speed_m_s + 1e-9:
             raise ValueError(f"target velocity {np.linalg.norm(vel):.3g} m/s is above the speed limit "
-                             f"{self.limits.speed_m_s:g} m/s")
+                             f"{lim.speed_m_s:g} m/s")
         # the heading the shortest way round from the reference's
         psi = start[3, 0] + math.remainder(psi - start[3, 0], 2 * math.pi)
 
@@ -363,17 +365,17 @@ class TargetGenerator(Trajectory):
             s[3, 1] = yaw_rate
             return s
 
-        duration, coeffs = plan_transfer(start, end_at, self.limits)
+        duration, coeffs = plan_transfer(start, end_at, lim)
         end = end_at(duration)
         pieces: list[_Piece] = [_Transfer(t0, duration, coeffs, end)]
         if np.any(end[:, 1]):  # a moving target: coast, then come to rest
-            t_coast = t0 + duration + self.limits.coast_s
-            coast_end = _coast(end, self.limits.coast_s)
-            pieces.append(self._stop_piece(t_coast, coast_end))
+            t_coast = t0 + duration + lim.coast_s
+            coast_end = _coast(end, lim.coast_s)
+            pieces.append(self._stop_piece(t_coast, coast_end, lim))
         self._replace_from(t0, pieces)
         return t0 + duration
 
-    def _stop_piece(self, t0: float, start: np.ndarray) -> _Transfer:
+    def _stop_piece(self, t0: float, start: np.ndarray, limits: TargetLimits | None = None) -> _Transfer:
         """A transfer from *start* to rest, ending ahead by half the distance it would coast."""
         vel = start[:, 1].copy()
 
@@ -382,7 +384,7 @@ class TargetGenerator(Trajectory):
             s[:, 0] = start[:, 0] + 0.5 * vel * duration
             return s
 
-        duration, coeffs = plan_transfer(start, end_at, self.limits)
+        duration, coeffs = plan_transfer(start, end_at, limits or self.limits)
         return _Transfer(t0, duration, coeffs, end_at(duration))
 
     def stop(self) -> float:
@@ -393,7 +395,8 @@ class TargetGenerator(Trajectory):
         self._replace_from(t0, [piece])
         return piece.t_end
 
-    def follow(self, trajectory: Trajectory, duration: float, offset=(0.0, 0.0, 0.0, 0.0)) -> tuple[float, float]:
+    def follow(self, trajectory: Trajectory, duration: float, offset=(0.0, 0.0, 0.0, 0.0),
+               limits: TargetLimits | None = None) -> tuple[float, float]:
         """Join *trajectory* (shifted by *offset* = [x, y, z, psi]) where it starts, fly it for *duration*
         of its time, then come to rest. Returns (time it starts, time it ends) on this reference's clock."""
         if not (math.isfinite(duration) and duration > 0):
@@ -411,10 +414,10 @@ class TargetGenerator(Trajectory):
         turns = round((entry[3, 0] - start[3, 0]) / (2 * math.pi))
         off = off - np.array([0.0, 0.0, 0.0, 2 * math.pi * turns])
         entry[3, 0] -= 2 * math.pi * turns
-        t_join, coeffs = plan_transfer(start, lambda _d: entry, self.limits)
+        t_join, coeffs = plan_transfer(start, lambda _d: entry, limits or self.limits)
         follow = _Follow(t0 + t_join, trajectory, off, duration)
         t_exit = follow.t_end
         exit_state = follow.state(t_exit)
         self._replace_from(t0, [_Transfer(t0, t_join, coeffs, entry), follow,
-                                self._stop_piece(t_exit, exit_state)])
+                                self._stop_piece(t_exit, exit_state, limits)])
         return t0 + t_join, t_exit
