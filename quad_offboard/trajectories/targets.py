@@ -6,10 +6,11 @@ would make r jump by d_i(0) times the jump (16 m/s^4 per metre with poles at -2)
 jumps is a stream of impulses for the adaptive law. :class:`TargetGenerator` is a
 :class:`~quad_offboard.trajectories.Trajectory` whose plan is a sequence of *pieces*:
 
-* a transfer: per axis (x, y, z, psi) a degree-9 polynomial in normalised time that matches the
+* a transfer: per axis (x, y, z, psi) a degree-11 polynomial in normalised time that matches the
   reference's value, velocity, acceleration, jerk and snap at both ends, so every join is continuous
   up to the fourth derivative (rest-to-rest when both end states are at rest, moving-to-moving
-  otherwise); its duration is the shortest on a geometric grid for which the sampled speed,
+  otherwise) with the least integrated squared jerk for those ends; its duration is the shortest on a
+  geometric grid (refined by bisection) for which the sampled speed,
   acceleration, jerk and snap (and the heading's rate and acceleration) stay within
   :class:`TargetLimits`;
 * a coast at the target's velocity (a moving target is extrapolated), for at most
@@ -34,9 +35,13 @@ import numpy as np
 from quad_offboard.config import ConfigError
 from quad_offboard.trajectories.base import N_DERIVS, Trajectory
 
-#: polynomial degree of a transfer: 10 coefficients for 5 conditions (0..4th derivative) at each end
-DEGREE = 9
-#: normalised-time grid on which the limits are checked (the maxima of a degree-9 polynomial of a
+#: polynomial degree of a transfer: 12 coefficients for 5 conditions (0..4th derivative) at each end,
+#: the two left free chosen to minimise the integral of the squared jerk. Degree 9 (no freedom: the
+#: unique polynomial) bulges when it starts moving and accelerating: replanned mid-transfer it could not
+#: meet the speed and acceleration limits together at any duration; degree 11 at minimum jerk can, and a
+#: rest-to-rest transfer gets faster at the same limits.
+DEGREE = 11
+#: normalised-time grid on which the limits are checked (the maxima of a degree-11 polynomial of a
 #: short duration are smooth: 257 points resolve them to well below a percent)
 GRID = np.linspace(0.0, 1.0, 257)
 #: transfer durations tried: T0 * GROWTH^k, k = 0 .. MAX_STEPS - 1, then bisected between the last
@@ -56,7 +61,25 @@ def _boundary_matrix() -> np.ndarray:
     return m
 
 
-_M_INV = np.linalg.inv(_boundary_matrix())
+def _min_jerk_operator() -> np.ndarray:
+    """K with c = K @ b: the coefficients meeting the boundary values b (A c = b) with the least
+    integral over [0, 1] of the squared third derivative (an equality-constrained quadratic programme,
+    solved once through its KKT system; in normalised time it does not depend on the duration)."""
+    n, order = DEGREE + 1, 3
+    q = np.zeros((n, n))
+    for i in range(order, n):
+        for j in range(order, n):
+            ci = factorial(i) / factorial(i - order)
+            cj = factorial(j) / factorial(j - order)
+            q[i, j] = ci * cj / (i + j - 2 * order + 1)
+    a = _boundary_matrix()
+    m = a.shape[0]
+    kkt = np.block([[2 * q, a.T], [a, np.zeros((m, m))]])
+    rhs = np.vstack([np.zeros((n, m)), np.eye(m)])
+    return np.linalg.solve(kkt, rhs)[:n]
+
+
+_K = _min_jerk_operator()
 
 
 def _basis(tau: np.ndarray) -> np.ndarray:
@@ -78,8 +101,8 @@ class TargetLimits:
     """Bounds the generated reference respects (norms of the NED vectors; the heading separately).
 
     The MRAC follows its reference model, so these are the vehicle's motion limits too: a 2 m target
-    step at the defaults takes 4.92 s (the speed limit binds: a degree-9 rest-to-rest transfer peaks at
-    2.46 times its mean speed).
+    step at the defaults takes 4.16 s (the snap limit binds; the speed peaks at 0.99 m/s, 2.06 times
+    the mean).
     """
 
     speed_m_s: float = 1.0
@@ -118,11 +141,11 @@ def rest_state(position, yaw: float) -> np.ndarray:
 
 
 def transfer_coefficients(start: np.ndarray, end: np.ndarray, duration: float) -> np.ndarray:
-    """``(DEGREE + 1, 4)`` coefficients in normalised time tau = (t - t0) / duration of the degree-9
-    polynomials joining the ``(4, 5)`` states *start* and *end* (derivatives 0..4 matched at both ends)."""
+    """``(DEGREE + 1, 4)`` coefficients in normalised time tau = (t - t0) / duration of the minimum-jerk
+    degree-11 polynomials joining the ``(4, 5)`` states *start* and *end* (derivatives 0..4 matched at both ends)."""
     scale = duration ** _SCALE_POWERS  # d^k/dtau^k = T^k d^k/dt^k
     b = np.concatenate([start * scale, end * scale], axis=1)  # (4, 10)
-    return _M_INV @ b.T
+    return _K @ b.T
 
 
 def transfer_peaks(coeffs: np.ndarray, duration: float) -> tuple[np.ndarray, np.ndarray]:
@@ -213,11 +236,13 @@ class _Piece:
 
 
 class _Transfer(_Piece):
-    def __init__(self, t0: float, duration: float, coeffs: np.ndarray, end: np.ndarray) -> None:
-        self.t0, self.duration, self.coeffs, self.end = t0, duration, coeffs, end
+    def __init__(self, t0: float, duration: float, coeffs: np.ndarray, start: np.ndarray, end: np.ndarray) -> None:
+        self.t0, self.duration, self.coeffs, self.start, self.end = t0, duration, coeffs, start.copy(), end
         self.t_end = t0 + duration
 
     def state(self, t: float) -> np.ndarray:
+        if t <= self.t0:  # the join itself exactly (not the polynomial's rounding of it)
+            return self.start.copy()
         if t >= self.t_end:
             return _coast(self.end, t - self.t_end)
         tau = max(t - self.t0, 0.0) / self.duration
@@ -269,7 +294,7 @@ class TargetGenerator(Trajectory):
     >>> gen = TargetGenerator((0.0, 0.0, -2.0), yaw=0.0)
     >>> arrival = gen.set_target((2.0, 0.0, -2.0))
     >>> round(float(arrival), 2), float(gen.state(arrival)[0, 0])
-    (4.92, 2.0)
+    (4.16, 2.0)
     """
 
     def __init__(self, position, yaw: float = 0.0, limits: TargetLimits | None = None, t0: float = 0.0) -> None:
@@ -367,7 +392,7 @@ class TargetGenerator(Trajectory):
 
         duration, coeffs = plan_transfer(start, end_at, lim)
         end = end_at(duration)
-        pieces: list[_Piece] = [_Transfer(t0, duration, coeffs, end)]
+        pieces: list[_Piece] = [_Transfer(t0, duration, coeffs, start, end)]
         if np.any(end[:, 1]):  # a moving target: coast, then come to rest
             t_coast = t0 + duration + lim.coast_s
             coast_end = _coast(end, lim.coast_s)
@@ -385,7 +410,7 @@ class TargetGenerator(Trajectory):
             return s
 
         duration, coeffs = plan_transfer(start, end_at, limits or self.limits)
-        return _Transfer(t0, duration, coeffs, end_at(duration))
+        return _Transfer(t0, duration, coeffs, start, end_at(duration))
 
     def stop(self) -> float:
         """Come to rest as the limits allow (from the reference's state at :attr:`t_now`); returns the
@@ -418,6 +443,6 @@ class TargetGenerator(Trajectory):
         follow = _Follow(t0 + t_join, trajectory, off, duration)
         t_exit = follow.t_end
         exit_state = follow.state(t_exit)
-        self._replace_from(t0, [_Transfer(t0, t_join, coeffs, entry), follow,
+        self._replace_from(t0, [_Transfer(t0, t_join, coeffs, start, entry), follow,
                                 self._stop_piece(t_exit, exit_state, limits)])
         return t0 + t_join, t_exit
