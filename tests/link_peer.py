@@ -94,6 +94,8 @@ def main() -> int:
     ap.add_argument("--garbage", action="store_true")
     ap.add_argument("--distractors", action="store_true")
     ap.add_argument("--heartbeat-hz", type=float, default=10.0)
+    ap.add_argument("--deny-arming", action="store_true",
+                    help="answer arming with DENIED and a STATUSTEXT, as an autopilot whose pre-arm checks fail")
     args = ap.parse_args()
 
     if args.connect.startswith("fd:"):
@@ -198,7 +200,10 @@ def main() -> int:
             camera.command_ack_send(cmd, mavlink.MAV_RESULT_DENIED)
             mav.command_ack_send(cmd + 1, mavlink.MAV_RESULT_FAILED)
             result = mavlink.MAV_RESULT_ACCEPTED
-            if cmd == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
+            if cmd == mavlink.MAV_CMD_COMPONENT_ARM_DISARM and args.deny_arming and msg.param1 > 0.5:
+                result = mavlink.MAV_RESULT_DENIED
+                mav.statustext_send(mavlink.MAV_SEVERITY_CRITICAL, b"Arming denied: pre-arm check failed")
+            elif cmd == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
                 armed = msg.param1 > 0.5
             elif cmd == mavlink.MAV_CMD_DO_SET_MODE:
                 if args.flavour == "px4":

@@ -153,9 +153,14 @@ class ApiRunner(FlightRunner):
         self.go = asyncio.Event()
         self.finish = asyncio.Event()
         self.takeoff_alt: float | None = None
+        self._on_ground = False
 
     async def prepare(self) -> None:
         await super().prepare()
+        # until the script asks for the take-off the vehicle waits on the ground, disarmed: the safe
+        # setpoint streams (as before OFFBOARD in fly) and no take-off watchdog runs
+        self._on_ground = self.phase == "takeoff"
+        self.phase = "stream"
         self.prepared.set()
 
     async def engage(self) -> None:
@@ -167,7 +172,8 @@ class ApiRunner(FlightRunner):
             return
         x = self.telemetry.x_p
         assert x is not None and self.takeoff_alt is not None
-        if self.phase == "takeoff":
+        if self._on_ground:
+            self.phase = "takeoff"
             self.takeoff_target = np.array([float(x[0]), float(x[1]), -self.takeoff_alt])
             start = self.takeoff_target
         else:  # already flying: the loop takes over where the vehicle is
@@ -175,6 +181,14 @@ class ApiRunner(FlightRunner):
         self.generator = TargetGenerator(start, yaw=self.heading_rad, limits=self.limits)
         self.trajectory = self.generator
         await super().engage()
+
+    def _start_control(self, sample, k: int | None) -> None:
+        """Flight time 0: the reference starts at rest where the vehicle is (a take-off ends within
+        ``takeoff.tolerance_m`` of its point); :meth:`Vehicle.takeoff` then flies it to the point."""
+        super()._start_control(sample, k)
+        x = np.asarray(sample.x_p, float)
+        self.generator = TargetGenerator(x[0:3] - self.origin, yaw=self.heading_rad, limits=self.limits)
+        self.trajectory = self.generator
 
     async def fly(self) -> None:
         """The control phase lasts until the script hands the vehicle back (or a stop)."""

@@ -12,4 +12,6 @@ def parse(description: str) -> argparse.Namespace:
     p.add_argument("--autopilot", choices=("auto", "px4", "ardupilot"), default="auto")
     p.add_argument("--lockstep", action="store_true", help="a lockstep SITL (quad-sitl --lockstep)")
     p.add_argument("--log", metavar="DIR", help="write flight.tlog, controller_log.csv, fly.log here")
+    p.add_argument("--config", metavar="NAME-OR-FILE", help="fly configuration (config/fly/; limits, geofence, "
+                   "timeouts)")
     return p.parse_args()

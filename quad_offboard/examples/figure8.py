@@ -8,8 +8,10 @@ from quad_offboard.api import Figure8Reference, connect, run
 from quad_offboard.examples._cli import parse
 
 
-async def main(url: str, autopilot: str = "auto", lockstep: bool = False, log: str | None = None) -> None:
-    async with connect(url, autopilot=autopilot, lockstep=lockstep, log_dir=log, on_exit="hold") as vehicle:
+async def main(url: str, autopilot: str = "auto", lockstep: bool = False, log: str | None = None,
+               config: str | None = None) -> None:
+    async with connect(url, autopilot=autopilot, lockstep=lockstep, log_dir=log, config=config,
+                       on_exit="hold") as vehicle:
         print("-- taking off")
         await vehicle.takeoff(2.5)
         print("-- following a figure-8")
@@ -24,4 +26,4 @@ async def main(url: str, autopilot: str = "auto", lockstep: bool = False, log: s
 
 if __name__ == "__main__":
     args = parse(__doc__)
-    run(main(args.connect, args.autopilot, args.lockstep, args.log))
+    run(main(args.connect, args.autopilot, args.lockstep, args.log, args.config))

@@ -20,8 +20,8 @@ def target_at(t: float) -> tuple[tuple[float, float, float], tuple[float, float,
 
 
 async def main(url: str, autopilot: str = "auto", lockstep: bool = False, log: str | None = None,
-               sightings: int = 12) -> None:
-    async with connect(url, autopilot=autopilot, lockstep=lockstep, log_dir=log) as vehicle:
+               config: str | None = None, sightings: int = 12) -> None:
+    async with connect(url, autopilot=autopilot, lockstep=lockstep, log_dir=log, config=config) as vehicle:
         print("-- taking off")
         await vehicle.takeoff(2.5)
         t0 = vehicle.flight_time
@@ -37,4 +37,4 @@ async def main(url: str, autopilot: str = "auto", lockstep: bool = False, log: s
 
 if __name__ == "__main__":
     args = parse(__doc__)
-    run(main(args.connect, args.autopilot, args.lockstep, args.log))
+    run(main(args.connect, args.autopilot, args.lockstep, args.log, args.config))

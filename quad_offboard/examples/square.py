@@ -8,9 +8,10 @@ from quad_offboard.api import connect, run
 from quad_offboard.examples._cli import parse
 
 
-async def main(url: str, autopilot: str = "auto", lockstep: bool = False, log: str | None = None) -> None:
+async def main(url: str, autopilot: str = "auto", lockstep: bool = False, log: str | None = None,
+               config: str | None = None) -> None:
     async with connect(url, controller="recommended", output="rates", autopilot=autopilot,
-                       lockstep=lockstep, log_dir=log) as vehicle:
+                       lockstep=lockstep, log_dir=log, config=config) as vehicle:
         print("-- taking off")
         await vehicle.takeoff(2.5)
         for x, y, yaw in ((2.0, 0.0, 90.0), (2.0, 2.0, 180.0), (0.0, 2.0, 270.0), (0.0, 0.0, 0.0)):
@@ -23,4 +24,4 @@ async def main(url: str, autopilot: str = "auto", lockstep: bool = False, log: s
 
 if __name__ == "__main__":
     args = parse(__doc__)
-    run(main(args.connect, args.autopilot, args.lockstep, args.log))
+    run(main(args.connect, args.autopilot, args.lockstep, args.log, args.config))

@@ -1,0 +1,111 @@
+"""The API's errors are exceptions with a message, and the vehicle is left holding or landed whatever
+the script does: no autopilot, an autopilot that refuses arming (tests/link_peer.py, a separate process
+on real datagrams), a supervisor failsafe and a script that raises inside ``async with`` (the bundled
+SITL process in lockstep), and targets refused before anything moves."""
+
+from __future__ import annotations
+
+import asyncio
+import dataclasses
+import sys
+from pathlib import Path
+
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from link_peer import finish_peer, start_peer  # noqa: E402
+
+from quad_offboard.api import (  # noqa: E402
+    CommandRefused,
+    ConnectionFailed,
+    FailsafeError,
+    TargetRefused,
+    connect,
+    run,
+)
+from quad_offboard.service.config import load_fly_config  # noqa: E402
+from quad_offboard.service.sitl_process import free_udp_port, running_sitl  # noqa: E402
+from quad_offboard.service.supervisor import SafetyConfig  # noqa: E402
+
+FAST_CONNECT = dataclasses.replace(load_fly_config("default"), connect_timeout_s=1.0)
+
+
+def test_no_autopilot_raises_connection_failed(tmp_path: Path) -> None:
+    url = f"udpin://127.0.0.1:{free_udp_port()}"
+
+    async def main() -> None:
+        async with connect(url, config=FAST_CONNECT, log_dir=tmp_path, quiet=True):
+            pytest.fail("connected to nothing")
+
+    with pytest.raises(ConnectionFailed, match="no autopilot heartbeat .* within 1 s") as err:
+        run(main())
+    assert err.value.code == 4
+    assert "no autopilot heartbeat" in (tmp_path / "fly.log").read_text()
+
+
+@pytest.mark.slow
+def test_refused_arming_raises_command_refused(tmp_path: Path) -> None:
+    port = free_udp_port()
+
+    async def main() -> dict:
+        peer_start = asyncio.ensure_future(start_peer(f"udpout:127.0.0.1:{port}", "--telemetry", "odometry",
+                                                      "--deny-arming", duration=12.0))
+        try:
+            async with connect(f"udpin://127.0.0.1:{port}", config=FAST_CONNECT, quiet=True) as vehicle:
+                with pytest.raises(CommandRefused, match="refused to arm: MAV_RESULT_DENIED") as err:
+                    await vehicle.takeoff(2.5)
+                assert err.value.code == 5
+        finally:
+            proc, _ = await peer_start
+        return await finish_peer(proc)
+
+    summary = run(main())
+    cmds = [c["command"] for c in summary["commands"]]
+    assert 400 in cmds  # MAV_CMD_COMPONENT_ARM_DISARM, refused
+    # after the refusal the app handed back (hold: AUTO.LOITER = main 4, sub 3) and commanded nothing else
+    set_modes = [c["params"][1:3] for c in summary["commands"] if c["command"] == 176]
+    assert set_modes[0] == [6.0, 0.0] and set_modes[-1] == [4.0, 3.0]
+    assert summary["received"].get("SET_ATTITUDE_TARGET", 0) > 100  # the stream before OFFBOARD
+
+
+@pytest.mark.slow
+def test_failsafe_raises_after_the_hold_is_confirmed(tmp_path: Path) -> None:
+    cfg = dataclasses.replace(load_fly_config("default"), safety=SafetyConfig(tilt_max_deg=2.0))
+
+    async def main(url: str) -> None:
+        async with connect(url, lockstep=True, config=cfg, log_dir=tmp_path / "log", quiet=True) as vehicle:
+            await vehicle.takeoff(2.5)
+            await vehicle.goto(3.0, 0.0, -2.5, speed=1.0)  # tilts beyond 2 deg on the way
+
+    with running_sitl(None, lockstep=True, log_path=tmp_path / "sitl.log") as sitl:
+        with pytest.raises(FailsafeError, match=r"failsafe tilt: tilt \d+\.\d deg above the limit 2 deg") as err:
+            run(main(sitl.url))
+    assert err.value.code == 3
+    sitl_log = (tmp_path / "sitl.log").read_text()
+    assert "OFFBOARD -> AUTO.LOITER" in sitl_log  # held by the autopilot when the exception came
+    assert "hold confirmed" in (tmp_path / "log" / "fly.log").read_text()
+
+
+@pytest.mark.slow
+def test_exception_in_the_block_lands_and_targets_are_refused(tmp_path: Path) -> None:
+    async def main(url: str) -> None:
+        async with connect(url, autopilot="ardupilot", lockstep=True, log_dir=tmp_path / "log",
+                           quiet=True) as vehicle:
+            with pytest.raises(TargetRefused, match="altitude window"):
+                await vehicle.takeoff(0.5)  # below altitude_min_m: refused before anything moves
+            await vehicle.takeoff(2.5)
+            with pytest.raises(TargetRefused, match="geofence breach"):
+                vehicle.set_target(25.0, 0.0, -2.5)
+            with pytest.raises(TargetRefused, match="not finite"):
+                await vehicle.goto(float("nan"), 0.0, -2.5)
+            vehicle.set_target(1.0, 0.0, -2.5)
+            await vehicle.sleep(1.0)
+            raise RuntimeError("the perception script crashed")
+
+    with running_sitl(None, lockstep=True, extra=("--flavour", "ardupilot"), log_path=tmp_path / "sitl.log") as sitl:
+        with pytest.raises(RuntimeError, match="perception script crashed"):
+            run(main(sitl.url))
+    fly_log = (tmp_path / "log" / "fly.log").read_text()
+    assert "script raised RuntimeError" in fly_log and "landed and disarmed" in fly_log
+    sitl_log = (tmp_path / "sitl.log").read_text()
+    assert "GUIDED_NOGPS -> LAND" in sitl_log and "Disarmed" in sitl_log.split("GUIDED_NOGPS -> LAND")[-1]
