@@ -19,7 +19,7 @@ import contextlib
 import dataclasses
 import logging
 import math
-from collections.abc import AsyncIterator, Callable, Mapping
+from collections.abc import AsyncIterator, Callable, Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
@@ -35,6 +35,7 @@ from quad_offboard.api.errors import (
     TargetRefused,
     VehicleError,
 )
+from quad_offboard.api.peer import PeerTargets
 from quad_offboard.config import ConfigError
 from quad_offboard.scenario import InitialState, Scenario
 from quad_offboard.service.config import FlyConfig, load_fly_config
@@ -220,6 +221,8 @@ class Vehicle:
         self.on_exit = on_exit
         self.on_error = on_error
         self.result: FlightResult | None = None
+        #: the ground-station target handler (``connect(target_systems=...)``), with its counters
+        self.peer_targets: PeerTargets | None = None
 
     # --- state ---------------------------------------------------------------------------------
 
@@ -487,7 +490,8 @@ async def connect(url: str, controller: str = "recommended", output: Literal["ra
                   rate_hz: float | None = None, log_dir: str | Path | None = None, dashboard: bool = False,
                   signing_key: str | Path | None = None, require_signing: bool = False,
                   on_exit: Literal["hold", "land"] = "hold", on_error: Literal["hold", "land"] = "land",
-                  handle_signals: bool = True, quiet: bool = False) -> AsyncIterator[Vehicle]:
+                  handle_signals: bool = True, quiet: bool = False, target_systems: Iterable[int] = (),
+                  target_link: str | None = None) -> AsyncIterator[Vehicle]:
     """Connect to the autopilot at *url* (``udpin://127.0.0.1:14540``, ``tcp://...``, ``serial://...``),
     wait for its heartbeat and state, design *controller* for *output*, and yield a :class:`Vehicle`.
 
@@ -496,7 +500,12 @@ async def connect(url: str, controller: str = "recommended", output: Literal["ra
     ``fly.log`` as with ``fly --log``. Leaving the block hands the vehicle back: *on_exit* normally,
     *on_error* when the block raised. With *handle_signals* SIGINT / SIGTERM / SIGHUP land the vehicle
     (then :class:`Interrupted` is raised in the script). Raises :class:`ConnectionFailed` when no
-    autopilot answers."""
+    autopilot answers.
+
+    With *target_systems* (MAVLink system ids, e.g. ``(255,)`` for a ground station) the vehicle also
+    takes SET_POSITION_TARGET_LOCAL_NED addressed to the app (its system id, component 191) from those
+    systems, on the autopilot's link and on *target_link* (a second URL, e.g. ``udpin://127.0.0.1:14561``,
+    where a ground station sends directly); with *require_signing* only signed ones (:mod:`.peer`)."""
     from quad_offboard.service.app import LinkOpenError, open_link, setup_logging, teardown_logging
 
     cfg = _config(config, controller=controller, output=output, autopilot=autopilot, rate_hz=rate_hz,
@@ -527,7 +536,11 @@ async def connect(url: str, controller: str = "recommended", output: Literal["ra
             dash = None
             task = asyncio.create_task(runner.run(), name="quad-offboard-flight")
             vehicle = Vehicle(runner, task, on_exit, on_error)
+            peers = contextlib.AsyncExitStack()
             try:
+                if tuple(target_systems):
+                    vehicle.peer_targets = await _listen_for_targets(peers, vehicle, req, conn, target_systems,
+                                                                     target_link)
                 if dashboard:
                     from quad_offboard.service.dashboard_feed import open_dashboard
                     dash = await open_dashboard(runner)
@@ -552,11 +565,33 @@ async def connect(url: str, controller: str = "recommended", output: Literal["ra
                 if dash is not None:
                     with contextlib.suppress(Exception):
                         await dash.__aexit__(None, None, None)
+                await peers.aclose()
                 remove_signals()
         finally:
             await link.__aexit__(None, None, None)
     finally:
         teardown_logging(handlers)
+
+
+async def _listen_for_targets(stack: contextlib.AsyncExitStack, vehicle: Vehicle, req: FlyRequest, conn,
+                              systems: Iterable[int], target_link: str | None) -> PeerTargets:
+    """Peer targets on the autopilot's link and on *target_link* (opened here, closed with *stack*)."""
+    from quad_offboard.link import MavlinkConnection
+    from quad_offboard.link.signing import load_key
+
+    handler = PeerTargets.of(vehicle.set_target, req.source_system, systems, req.require_signing)
+    stack.callback(conn.add_listener(lambda msg: handler.handle(conn, msg)))
+    if target_link is not None:
+        key = load_key(req.signing_key_file) if req.signing_key_file is not None else None
+        try:
+            link = await stack.enter_async_context(MavlinkConnection.open(
+                target_link, source_system=req.source_system, source_component=191, signing_key=key,
+                require_signing=req.require_signing))
+        except (OSError, ValueError) as exc:
+            raise ConnectionFailed(f"cannot open target_link {target_link}: {exc}", EXIT_LINK_LOST) from exc
+        stack.callback(link.add_listener(lambda msg: handler.handle(link, msg)))
+        log.info("targets from systems %s on %s and %s", sorted(handler.allowed_systems), req.url, target_link)
+    return handler
 
 
 def run(main: Any) -> Any:
