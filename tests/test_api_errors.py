@@ -100,6 +100,13 @@ def test_exception_in_the_block_lands_and_targets_are_refused(tmp_path: Path) ->
                 await vehicle.goto(float("nan"), 0.0, -2.5)
             vehicle.set_target(1.0, 0.0, -2.5)
             await vehicle.sleep(1.0)
+            async for s in vehicle.state():  # telemetry as the script sees it
+                assert s.armed and s.mode == "GUIDED_NOGPS" and s.phase == "control"
+                assert abs(s.position[2] + 2.5) < 0.05 and s.position[0] > 0.05
+                break
+            async for c in vehicle.controller_state():
+                assert c.supervisor == "ok" and len(c.u) == 4 and abs(c.y_d[0] + 2.5) < 1e-6
+                break
             raise RuntimeError("the perception script crashed")
 
     with running_sitl(None, lockstep=True, extra=("--flavour", "ardupilot"), log_path=tmp_path / "sitl.log") as sitl:

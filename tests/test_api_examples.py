@@ -66,6 +66,7 @@ def check_flight(name: str, flavour: str, proc: subprocess.CompletedProcess, sit
         hold = "AUTO.LOITER" if flavour == "px4" else "LOITER"
         assert f"-> {hold}" in sitl_log.split(offboard)[-1], "handed back to the autopilot's hold"
         assert "hold confirmed" in fly_log
+        assert "(supervisor ok)" in proc.stdout  # the controller state read at the hold
     if name == "moving_target":
         assert proc.stdout.count("-- target seen") == 12
     if name in ("square", "moving_target"):
