@@ -82,3 +82,47 @@ def test_ground_station_targets_allowed_and_refused(tmp_path: Path) -> None:
     assert texts["no position"] == "target refused: no position in type_mask"
     assert texts["accepted"] == 1
     np.testing.assert_allclose(texts["position"], [1.0, 0.5, -2.5], atol=0.03)  # nothing refused moved it
+
+
+@pytest.mark.slow
+def test_with_signing_required_only_signed_targets_are_flown(tmp_path: Path) -> None:
+    from quad_offboard.link.signing import generate_key, load_key
+
+    key_file = generate_key(tmp_path / "signing.key")
+    key = load_key(key_file)
+    port = free_udp_port()
+
+    async def main(url: str) -> dict:
+        async with connect(url, lockstep=True, signing_key=key_file, require_signing=True, target_systems=(255,),
+                           target_link=f"udpin://127.0.0.1:{port}", log_dir=tmp_path / "log", quiet=True) as vehicle:
+            await vehicle.takeoff(2.5)
+            start = vehicle.position.copy()
+            unsigned = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=255,
+                                                  source_component=190)
+            signed = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=255, source_component=191)
+            signed.setup_signing(key, sign_outgoing=True)
+            try:
+                send_target(unsigned, 1.5, 0.0, -2.5)
+                await vehicle.sleep(3.0)
+                out = {"after unsigned": (vehicle.position - start).tolist(),
+                       "accepted after unsigned": vehicle.peer_targets.accepted}
+                send_target(signed, 1.5, 0.0, -2.5)
+                for _ in range(200):
+                    await vehicle.sleep(0.05)
+                    if abs(vehicle.position[0] - 1.5) < 0.03:
+                        break
+                out["after signed"] = vehicle.position.tolist()
+                out["accepted"] = vehicle.peer_targets.accepted
+                await vehicle.land()
+            finally:
+                unsigned.close()
+                signed.close()
+        return out
+
+    with running_sitl(None, lockstep=True, extra=("--signing-key", str(key_file), "--require-signing"),
+                      log_path=tmp_path / "sitl.log") as sitl:
+        out = run(main(sitl.url))
+    assert out["accepted after unsigned"] == 0
+    np.testing.assert_allclose(out["after unsigned"], 0.0, atol=0.02)  # the unsigned target moved nothing
+    assert out["accepted"] == 1
+    np.testing.assert_allclose(out["after signed"], [1.5, 0.0, -2.5], atol=0.03)
