@@ -116,3 +116,31 @@ def test_exception_in_the_block_lands_and_targets_are_refused(tmp_path: Path) ->
     assert "script raised RuntimeError" in fly_log and "landed and disarmed" in fly_log
     sitl_log = (tmp_path / "sitl.log").read_text()
     assert "GUIDED_NOGPS -> LAND" in sitl_log and "Disarmed" in sitl_log.split("GUIDED_NOGPS -> LAND")[-1]
+
+
+@pytest.mark.slow
+def test_sigint_mid_flight_lands_and_the_script_exits_130(tmp_path: Path) -> None:
+    import os
+    import signal
+    import subprocess
+
+    repo = Path(__file__).resolve().parent.parent
+    with running_sitl(None, lockstep=True, log_path=tmp_path / "sitl.log") as sitl:
+        env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(repo), os.environ.get("PYTHONPATH", "")]))
+        proc = subprocess.Popen([sys.executable, "-m", "quad_offboard.examples.square", "--connect", sitl.url,
+                                 "--lockstep", "--log", str(tmp_path / "log")], stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, stdin=subprocess.DEVNULL, text=True, env=env)
+        try:
+            for line in proc.stdout:  # the second leg of the square has begun
+                if line.startswith("-- going to north 2.0 m, east 2.0 m"):
+                    break
+            proc.send_signal(signal.SIGINT)
+            out, err = proc.communicate(timeout=60)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+    assert proc.returncode == 130, err[-2000:]
+    assert "Interrupted: interrupted (SIGINT received): land confirmed" in err
+    assert "-- landing" not in out  # the script did not get to land: the signal did
+    assert "OFFBOARD -> AUTO.LAND" in (tmp_path / "sitl.log").read_text()

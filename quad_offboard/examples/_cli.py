@@ -3,6 +3,11 @@
 from __future__ import annotations
 
 import argparse
+import sys
+from collections.abc import Coroutine
+from typing import Any
+
+from quad_offboard.api import VehicleError, run
 
 
 def parse(description: str) -> argparse.Namespace:
@@ -15,3 +20,13 @@ def parse(description: str) -> argparse.Namespace:
     p.add_argument("--config", metavar="NAME-OR-FILE", help="fly configuration (config/fly/; limits, geofence, "
                    "timeouts)")
     return p.parse_args()
+
+
+def fly(main: Coroutine[Any, Any, Any]) -> None:
+    """Run *main*; a flight error ends the script with its message and ``fly``'s exit code for it (the
+    vehicle has been handed back by then)."""
+    try:
+        run(main)
+    except VehicleError as exc:
+        print(f"-- {type(exc).__name__}: {exc}", file=sys.stderr, flush=True)
+        raise SystemExit(exc.code) from None

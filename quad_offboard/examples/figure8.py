@@ -4,8 +4,8 @@
     python -m quad_offboard.examples.figure8 --lockstep
 """
 
-from quad_offboard.api import Figure8Reference, connect, run
-from quad_offboard.examples._cli import parse
+from quad_offboard.api import Figure8Reference, connect
+from quad_offboard.examples._cli import fly, parse
 
 
 async def main(url: str, autopilot: str = "auto", lockstep: bool = False, log: str | None = None,
@@ -26,4 +26,4 @@ async def main(url: str, autopilot: str = "auto", lockstep: bool = False, log: s
 
 if __name__ == "__main__":
     args = parse(__doc__)
-    run(main(args.connect, args.autopilot, args.lockstep, args.log, args.config))
+    fly(main(args.connect, args.autopilot, args.lockstep, args.log, args.config))

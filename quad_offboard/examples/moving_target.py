@@ -7,8 +7,8 @@ each new sighting replans the reference smoothly from where it is; then land.
 
 import math
 
-from quad_offboard.api import connect, run
-from quad_offboard.examples._cli import parse
+from quad_offboard.api import connect
+from quad_offboard.examples._cli import fly, parse
 
 
 def target_at(t: float) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
@@ -37,4 +37,4 @@ async def main(url: str, autopilot: str = "auto", lockstep: bool = False, log: s
 
 if __name__ == "__main__":
     args = parse(__doc__)
-    run(main(args.connect, args.autopilot, args.lockstep, args.log, args.config))
+    fly(main(args.connect, args.autopilot, args.lockstep, args.log, args.config))

@@ -4,8 +4,8 @@
     python -m quad_offboard.examples.square --lockstep
 """
 
-from quad_offboard.api import connect, run
-from quad_offboard.examples._cli import parse
+from quad_offboard.api import connect
+from quad_offboard.examples._cli import fly, parse
 
 
 async def main(url: str, autopilot: str = "auto", lockstep: bool = False, log: str | None = None,
@@ -15,7 +15,7 @@ async def main(url: str, autopilot: str = "auto", lockstep: bool = False, log: s
         print("-- taking off")
         await vehicle.takeoff(2.5)
         for x, y, yaw in ((2.0, 0.0, 90.0), (2.0, 2.0, 180.0), (0.0, 2.0, 270.0), (0.0, 0.0, 0.0)):
-            print(f"-- going to north {x} m, east {y} m, heading {yaw} deg")
+            print(f"-- going to north {x} m, east {y} m, heading {yaw} deg", flush=True)
             await vehicle.goto(x, y, -2.5, yaw_deg=yaw, speed=1.0)
         print("-- landing")
         result = await vehicle.land()
@@ -24,4 +24,4 @@ async def main(url: str, autopilot: str = "auto", lockstep: bool = False, log: s
 
 if __name__ == "__main__":
     args = parse(__doc__)
-    run(main(args.connect, args.autopilot, args.lockstep, args.log, args.config))
+    fly(main(args.connect, args.autopilot, args.lockstep, args.log, args.config))
