@@ -4,8 +4,8 @@ of MRAC without robust terms)?
 The flight: ``loiter_cycles`` (30 s hover, a 5 s blend out to a 1 m circle of 8 s per lap, 50 s on it, the
 blend back: hover and circles for the whole hour), the paper's 110 % plant, sensor noise, a 20 ms
 measurement delay, a 20 ms motor lag, a 0.5 m/s wind with Dryden gusts through drag, and every 5 minutes
-a roll or pitch torque pulse of the vehicle's whole torque authority for 0.2 s (the motors saturate while
-the controller fights it). Flown twice in-process (``simulate``'s loop, every 25th tick kept) with
+a roll or pitch torque pulse of 60 % of the vehicle's torque authority for 0.2 s (the motors saturate
+while the controller fights it). Flown twice in-process (``simulate``'s loop, every 25th tick kept) with
 ``recommended`` (projection of Theta, the bias and Psi on: the robust terms) and with the same preset
 with the robust terms off; then 10 minutes of the same over MAVLink (``fly --lockstep`` against
 ``quad-sitl --lockstep``) with ``recommended``.
@@ -39,6 +39,7 @@ RESULTS = ROOT / "bench" / "results"
 FIGURE = ROOT / "docs" / "figures" / "long_flight_drift.png"
 WINDOW_S = 600.0
 RECORD_EVERY = 25  # 0.1 s at 250 Hz
+PULSE_FRACTION = 0.6
 
 
 def scenario_dict(duration_s: float) -> dict:
@@ -46,8 +47,10 @@ def scenario_dict(duration_s: float) -> dict:
     veh = load_vehicle("paper")
     events = []
     for k, t in enumerate(np.arange(150.0, duration_s, 300.0)):
-        axis = [veh.roll_torque_max_nm * (1 if k % 2 == 0 else -1), 0.0, 0.0] if k % 4 < 2 else \
-            [0.0, veh.roll_torque_max_nm * (1 if k % 2 == 0 else -1), 0.0]
+        # 60 % of the roll/pitch authority against a controller that must answer with more: the motors
+        # saturate for a few ticks (the whole authority for 0.2 s tips the vehicle past 80 deg)
+        push = PULSE_FRACTION * veh.roll_torque_max_nm * (1 if k % 2 == 0 else -1)
+        axis = [push, 0.0, 0.0] if k % 4 < 2 else [0.0, push, 0.0]
         events.append({"t_s": float(t), "kind": "torque_pulse", "value": axis, "duration_s": 0.2})
     return {
         "name": "long-flight",
@@ -101,7 +104,10 @@ def in_process(preset: str | Path, label: str, duration_s: float) -> dict:
     wall = time.perf_counter() - t0
     err = np.linalg.norm(rec.x[:, 0:3] - np.stack([rec.y_d[:, 2], rec.y_d[:, 1], rec.y_d[:, 0]], axis=1), axis=1)
     diag = {k: np.asarray(rec.diagnostics[k], float) for k in ("theta_dev_norm", "psi_norm", "lambda_norm")}
+    u = np.asarray(rec.u, float)
+    sat = (u[:, 0] > est.thrust_max_n) | (np.abs(u[:, 1:3]).max(axis=1) > est.roll_torque_max_nm)
     return {"label": label, "preset": str(preset), "duration_s": duration_s, "wall_s": wall,
+            "saturated_ticks_kept": int(sat.sum()), "ticks_kept": len(u),
             "diverged": rec.summary.get("diverged", False) if hasattr(rec, "summary") else None,
             "rms_error_m": float(np.sqrt(np.mean(err ** 2))), "max_error_m": float(err.max()),
             "windows": windows(rec.t, err, diag),
