@@ -26,6 +26,7 @@ from quad_offboard.logs.controller_log import read_controller_log
 from quad_offboard.service.sitl_process import SitlProcess, start_sitl
 
 FLY_TIMEOUT_S = 90.0
+HOSTILE_SENDER = Path(__file__).resolve().parents[1] / "link" / "hostile_sender.py"
 CONTROLLER = os.environ.get("QUAD_E2E_CONTROLLER", "recommended")
 #: Where the service (supervisor, dialects, signals) is under test rather than the control law, the
 #: cheap nominal controller keeps the flights short.
@@ -313,7 +314,7 @@ def test_adaptation_bound_alarm_holds_when_configured(sitl_factory, tmp_path):
 @pytest.mark.slow
 def test_an_intruder_on_the_app_port_cannot_take_the_link(sitl_factory, tmp_path):
     """While ``fly`` flies, another local process sends the app's udpin port random bytes, truncated and
-    bad-CRC frames and valid heartbeats of another autopilot and of a camera (tests/hostile_sender.py):
+    bad-CRC frames and valid heartbeats of another autopilot and of a camera (tests/link/hostile_sender.py):
     the flight completes with the same figures as ``simulate`` (lockstep is deterministic) and the
     intruder receives nothing."""
     sitl = sitl_factory("elevation")
@@ -323,7 +324,7 @@ def test_an_intruder_on_the_app_port_cannot_take_the_link(sitl_factory, tmp_path
     try:
         wait_rows(tmp_path / "log" / "controller_log.csv", 50, 60, fly)
         port = int(sitl.url.rsplit(":", 1)[1])
-        intruder = subprocess.Popen([sys.executable, str(Path(__file__).with_name("hostile_sender.py")),
+        intruder = subprocess.Popen([sys.executable, str(HOSTILE_SENDER),
                                      "--port", str(port), "--duration", "60", "--period", "0.005"],
                                     stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         _, err = fly.communicate(timeout=FLY_TIMEOUT_S)
@@ -425,7 +426,7 @@ def test_absurd_state_spoofed_under_the_autopilot_ids_fails_safe_never_a_nonfini
     go = tmp_path / "go"
     port = int(sitl.url.rsplit(":", 1)[1])
     # started now (its imports take a while), flooding once the flight is under way
-    intruder = subprocess.Popen([sys.executable, str(Path(__file__).with_name("hostile_sender.py")),
+    intruder = subprocess.Popen([sys.executable, str(HOSTILE_SENDER),
                                  "--port", str(port), "--duration", "60", "--period", "0.002", "--spoof",
                                  "--go-file", str(go)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
