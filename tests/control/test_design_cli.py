@@ -87,6 +87,7 @@ def test_bad_arguments_exit_2(capsys, argv, message):
     assert message in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_report_and_json_file_via_subprocess(tmp_path):
     out = tmp_path / "design.json"
     proc = subprocess.run([sys.executable, "-m", "quad_offboard", "design", "--json", str(out)],

@@ -125,6 +125,7 @@ async def _round_trip(conn: MavlinkConnection, proc) -> dict:
     return summary
 
 
+@pytest.mark.slow
 def test_udpin_round_trip() -> None:
     async def main() -> None:
         async with MavlinkConnection.open("udpin://127.0.0.1:0") as conn:
@@ -134,6 +135,7 @@ def test_udpin_round_trip() -> None:
     run(main())
 
 
+@pytest.mark.slow
 def test_udpout_round_trip() -> None:
     async def main() -> None:
         async with peer("udpin:127.0.0.1:0", duration=6.0) as (proc, port):
@@ -143,6 +145,7 @@ def test_udpout_round_trip() -> None:
     run(main())
 
 
+@pytest.mark.slow
 def test_tcp_round_trip() -> None:
     async def main() -> None:
         async with peer("tcpin:127.0.0.1:0", duration=6.0) as (proc, port):
@@ -152,6 +155,7 @@ def test_tcp_round_trip() -> None:
     run(main())
 
 
+@pytest.mark.slow
 def test_serial_over_pty_round_trip() -> None:
     master, slave = os.openpty()
     device = os.ttyname(slave)
@@ -169,6 +173,7 @@ def test_serial_over_pty_round_trip() -> None:
 
 
 # --------------------------------------------------------------------- session behaviour
+@pytest.mark.slow
 def test_discovery_ignores_other_components_and_systems() -> None:
     async def main() -> None:
         async with MavlinkConnection.open("udpin://127.0.0.1:0") as conn:
@@ -188,6 +193,7 @@ def test_discovery_ignores_other_components_and_systems() -> None:
     run(main())
 
 
+@pytest.mark.slow
 def test_command_retries_and_ack_matching() -> None:
     async def main() -> None:
         async with MavlinkConnection.open("udpin://127.0.0.1:0") as conn:
@@ -220,6 +226,7 @@ def test_command_retries_and_ack_matching() -> None:
     run(main())
 
 
+@pytest.mark.slow
 def test_timesync_latency_measured() -> None:
     async def main() -> None:
         async with MavlinkConnection.open("udpin://127.0.0.1:0") as conn:
@@ -239,6 +246,7 @@ def test_timesync_latency_measured() -> None:
     run(main())
 
 
+@pytest.mark.slow
 def test_malformed_bytes_are_counted_not_fatal() -> None:
     async def main() -> None:
         async with MavlinkConnection.open("udpin://127.0.0.1:0") as conn:
@@ -253,6 +261,7 @@ def test_malformed_bytes_are_counted_not_fatal() -> None:
     run(main())
 
 
+@pytest.mark.slow
 def test_messages_iterator_and_rates() -> None:
     async def main() -> None:
         async with MavlinkConnection.open("udpin://127.0.0.1:0") as conn:
@@ -274,6 +283,7 @@ def test_messages_iterator_and_rates() -> None:
 
 
 # ----------------------------------------------------------------------------------- tlog
+@pytest.mark.slow
 def test_tlog_readable_by_pymavlink_and_mavlogdump(tmp_path: Path) -> None:
     tlog = tmp_path / "logs" / "flight.tlog"
 
@@ -311,6 +321,7 @@ def test_tlog_readable_by_pymavlink_and_mavlogdump(tmp_path: Path) -> None:
     assert any("'type' : 18" in ln or "type : 18" in ln for ln in lines)
 
 
+@pytest.mark.slow
 def test_tcp_reconnects_after_the_peer_restarts() -> None:
     async def main() -> None:
         proc1, port = await start_peer("tcpin:127.0.0.1:0", duration=1.0)
@@ -354,6 +365,7 @@ asyncio.run(main())
 """
 
 
+@pytest.mark.slow
 def test_tlog_survives_a_hard_kill(tmp_path: Path) -> None:
     tlog = tmp_path / "crash.tlog"
 
@@ -382,6 +394,7 @@ def test_tlog_survives_a_hard_kill(tmp_path: Path) -> None:
     assert counts.get("HEARTBEAT", 0) >= summary["received"]["HEARTBEAT"]
 
 
+@pytest.mark.slow
 def test_ardupilot_flavour_modes_and_message_interval() -> None:
     async def main() -> dict:
         async with MavlinkConnection.open("udpin://127.0.0.1:0") as conn:
@@ -462,6 +475,7 @@ def test_serial_open_errors_are_clear(tmp_path: Path) -> None:
 
 # ---------------------------------------------------------------------------- hijack
 
+@pytest.mark.slow
 def test_udpin_reply_address_follows_only_the_discovered_autopilot() -> None:
     """Another local process floods the app's udpin port with garbage, truncated and bad-CRC frames and
     valid heartbeats of a second autopilot and of a camera: the app keeps talking to its autopilot

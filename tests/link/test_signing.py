@@ -90,6 +90,7 @@ def test_key_files_hex_or_raw_mode_600_never_overwritten(tmp_path):
         load_key(tmp_path / "missing")
 
 
+@pytest.mark.slow
 def test_keygen_command_prints_the_fingerprint_not_the_key(tmp_path):
     out = subprocess.run([sys.executable, "-m", "quad_offboard", "keygen", str(tmp_path / "k")],
                          capture_output=True, text=True, timeout=60)
@@ -164,6 +165,7 @@ def _ack(sock: socket.socket, rx: mavlink.MAVLink, command: int, timeout: float 
     return None
 
 
+@pytest.mark.slow
 def test_the_sitl_requiring_signing_rejects_unsigned_wrong_and_replayed_commands_and_says_why(tmp_path):
     with SitlProcess("--signing-key", _key_file(tmp_path), "--require-signing", gcs=False) as s:
         port = int(__import__("re").search(r"offboard=127\.0\.0\.1:(\d+)->", s.ready_line).group(1))

@@ -166,6 +166,7 @@ def test_other_sources_filtered() -> None:
 
 
 # ----------------------------------------------------------------- over the wire
+@pytest.mark.slow
 @pytest.mark.parametrize("kind", ["local", "quat", "odometry"])
 def test_telemetry_over_udp_matches_known_state(kind: str) -> None:
     async def main() -> None:

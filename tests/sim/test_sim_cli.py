@@ -89,6 +89,7 @@ def test_report_and_plot_reject_non_logs(tmp_path, capsys):
     assert "cannot read" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_console_entry_point_runs_simulate(tmp_path):
     js = tmp_path / "m.json"
     argv = [sys.executable, "-m", "quad_offboard", "simulate", "hover", "--controller", "fixed",

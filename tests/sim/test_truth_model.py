@@ -232,6 +232,7 @@ print(json.dumps({"jit": jit.JIT_AVAILABLE, "reason": jit.jit_disabled_reason(),
 """
 
 
+@pytest.mark.slow
 def test_plain_python_fallback_gives_the_same_numbers():
     env = dict(os.environ, QUAD_OFFBOARD_NO_JIT="1")
     res = subprocess.run([sys.executable, "-c", _FALLBACK], env=env, capture_output=True, text=True, timeout=120)

@@ -74,6 +74,7 @@ def bad_setpoints(enc: mavlink.MAVLink) -> list[mavlink.MAVLink_message]:
     ]
 
 
+@pytest.mark.slow
 def test_sitl_survives_bad_input_and_still_serves_mavsdk():
     rng = random.Random(20260613)
     with SitlProcess() as sitl:

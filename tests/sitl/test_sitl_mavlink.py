@@ -47,6 +47,7 @@ def count(client: Client, msg_type: str, seconds: float) -> int:
     return n
 
 
+@pytest.mark.slow
 def test_heartbeat_identifies_a_px4_quadrotor_at_1_hz(api):
     hb = api.wait_heartbeat()
     assert hb.type == M.MAV_TYPE_QUADROTOR and hb.autopilot == M.MAV_AUTOPILOT_PX4
@@ -56,6 +57,7 @@ def test_heartbeat_identifies_a_px4_quadrotor_at_1_hz(api):
     assert 2 <= count(api, "HEARTBEAT", 3.2) <= 4
 
 
+@pytest.mark.slow
 def test_both_links_stream_at_their_own_rates(api, gcs):
     assert gcs.wait_heartbeat().autopilot == M.MAV_AUTOPILOT_PX4
     n_api, n_gcs = count(api, "ATTITUDE", 1.0), count(gcs, "ATTITUDE", 1.0)
@@ -63,6 +65,7 @@ def test_both_links_stream_at_their_own_rates(api, gcs):
     assert 14 <= n_gcs <= 26, n_gcs  # 20 Hz on the GCS link
 
 
+@pytest.mark.slow
 def test_telemetry_on_the_ground_is_consistent(api):
     lp = api.recv("LOCAL_POSITION_NED")
     assert abs(lp.z) < 1e-6 and abs(lp.vz) < 1e-6
@@ -81,6 +84,7 @@ def test_telemetry_on_the_ground_is_consistent(api):
     assert a2.time_boot_ms > att.time_boot_ms
 
 
+@pytest.mark.slow
 def test_arm_and_disarm_are_acked_and_shown_in_the_heartbeat(api):
     assert api.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED
     hb = api.wait_heartbeat(timeout=0.5)  # sent at once after the change, not a second later
@@ -91,6 +95,7 @@ def test_arm_and_disarm_are_acked_and_shown_in_the_heartbeat(api):
     assert not armed(hb) and hb.system_status == M.MAV_STATE_STANDBY
 
 
+@pytest.mark.slow
 def test_offboard_needs_a_live_stream_when_armed_but_not_when_disarmed(api):
     assert api.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED
     assert api.set_mode_px4(6, armed=True) == M.MAV_RESULT_TEMPORARILY_REJECTED
@@ -104,6 +109,7 @@ def test_offboard_needs_a_live_stream_when_armed_but_not_when_disarmed(api):
     assert api.wait_heartbeat(timeout=0.5).custom_mode == HOLD
 
 
+@pytest.mark.slow
 def test_unknown_and_foreign_commands(api):
     assert api.command(M.MAV_CMD_DO_SET_SERVO, 1, 1500) == M.MAV_RESULT_UNSUPPORTED
     with pytest.raises(AssertionError):  # another target system: no ACK at all
@@ -121,6 +127,7 @@ def test_unknown_and_foreign_commands(api):
     assert home.latitude == round(47.397742e7) and home.altitude == 488000
 
 
+@pytest.mark.slow
 def test_message_intervals_and_requested_messages(api):
     imu, interval = M.MAVLINK_MSG_ID_HIGHRES_IMU, M.MAV_CMD_SET_MESSAGE_INTERVAL
     assert api.command(interval, imu, 10_000.0) == M.MAV_RESULT_ACCEPTED  # 100 Hz
@@ -142,6 +149,7 @@ def test_message_intervals_and_requested_messages(api):
     assert api.command(M.MAV_CMD_REQUEST_MESSAGE, 9999) == M.MAV_RESULT_UNSUPPORTED
 
 
+@pytest.mark.slow
 def test_parameter_protocol(gcs):
     gcs.drain()
     gcs.mav.param_request_list_send(1, 1)
@@ -174,6 +182,7 @@ def test_parameter_protocol(gcs):
     assert gcs.recv("PARAM_VALUE", condition=lambda m: m.param_index == 0).param_count == first.param_count
 
 
+@pytest.mark.slow
 def test_timesync_ping_ftp_and_missions(api):
     api.drain()
     api.mav.timesync_send(0, 123456789)
@@ -210,6 +219,7 @@ def _frames(sock: socket.socket, seconds: float) -> list[bytes]:
     return out
 
 
+@pytest.mark.slow
 def test_several_clients_and_mavlink1_peers(sitl):
     """A MAVLink 1 peer is answered in MAVLink 1; a MAVLink 2 peer beside it keeps getting MAVLink 2."""
     bind_port = sitl.ports["offboard"][0]

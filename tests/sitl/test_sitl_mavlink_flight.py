@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import time
 
+import pytest
 from _sitl_harness import Client, SitlProcess, armed, custom_main
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
@@ -41,6 +42,7 @@ def stream(c: Client, thrust: float, seconds: float | None = None, until=None, t
             raise AssertionError(f"condition not met within {timeout} s (last {last})")
 
 
+@pytest.mark.slow
 def test_offboard_loss_fails_safe_to_hold_then_lands_and_disarms():
     with SitlProcess("--param", "COM_FAIL_ACT_T=0.5", "--param", "MPC_LAND_SPEED=1.5",
                      "--param", "COM_DISARM_LAND=0.5", gcs=False) as sitl:
@@ -65,6 +67,7 @@ def test_offboard_loss_fails_safe_to_hold_then_lands_and_disarms():
         assert sitl.alive()
 
 
+@pytest.mark.slow
 def test_scenario_spawns_in_the_air_and_holds_until_armed_and_offboard():
     with SitlProcess("--scenario", "hover", gcs=False) as sitl:
         assert "scenario=hover" in sitl.ready_line
@@ -86,6 +89,7 @@ def test_scenario_spawns_in_the_air_and_holds_until_armed_and_offboard():
         assert "scenario t = 0" in sitl.log()
 
 
+@pytest.mark.slow
 def test_ardupilot_flavour_guided_nogps_timeout_and_land():
     with SitlProcess("--flavour", "ardupilot", "--param", "GUID_TIMEOUT=0.5", "--param", "DISARM_DELAY=1",
                      "--param", "LAND_SPEED=150", "--speed", "2", gcs=False) as sitl:

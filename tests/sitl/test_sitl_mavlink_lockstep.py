@@ -49,6 +49,7 @@ def client(sitl):
     c.close()
 
 
+@pytest.mark.slow
 def test_1000_ticks_advance_exactly_1000_periods(client):
     att, odo, lp = tick(client, None)
     assert lp.time_boot_ms == 0 and odo.time_usec == 0  # nothing advances before the first setpoint
@@ -64,6 +65,7 @@ def test_1000_ticks_advance_exactly_1000_periods(client):
     print(f"lockstep: 1000 ticks (4.0 s simulated) in {wall:.2f} s wall")
 
 
+@pytest.mark.slow
 def test_stale_or_duplicate_setpoints_do_not_advance_time(client):
     _, odo, lp = tick(client, None)
     now_ms = lp.time_boot_ms
@@ -81,6 +83,7 @@ def test_stale_or_duplicate_setpoints_do_not_advance_time(client):
         tick(client, lp2.time_boot_ms, timeout=0.5)
 
 
+@pytest.mark.slow
 def test_time_is_frozen_without_setpoints_but_commands_are_answered(client):
     client.drain()
     _, odo, lp = tick(client, None, timeout=2.5)  # a keep-alive burst (re-sent every 1 s wall)
@@ -105,6 +108,7 @@ def test_time_is_frozen_without_setpoints_but_commands_are_answered(client):
     assert client.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 21196) == M.MAV_RESULT_ACCEPTED
 
 
+@pytest.mark.slow
 def test_a_stale_answer_of_the_controller_repeats_the_tick_burst_at_once(client):
     """A lost tick burst: the client answers the previous tick again and gets burst k again at once,
     not after the 1 s keep-alive (issue 10: a lost datagram must not end in a telemetry timeout)."""
@@ -119,6 +123,7 @@ def test_a_stale_answer_of_the_controller_repeats_the_tick_burst_at_once(client)
     assert time.monotonic() - t0 < 0.5  # the keep-alive would come 1 s after the last setpoint
 
 
+@pytest.mark.slow
 def test_the_burst_leaves_out_what_the_client_switched_off(client):
     """A client that reads the state from ODOMETRY switches the other three off: one message a tick."""
     off = (M.MAVLINK_MSG_ID_ATTITUDE, M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED)

@@ -321,6 +321,7 @@ def test_link_sends_only_to_mavlink_peers_and_caps_their_number():
             s.close()
 
 
+@pytest.mark.slow
 def test_quad_sitl_console_script_runs_for_a_simulated_duration():
     exe = Path(sys.executable).parent / "quad-sitl"
     if not exe.exists():

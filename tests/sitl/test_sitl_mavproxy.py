@@ -64,6 +64,7 @@ class MavProxy:
                 self.proc.wait(5)
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not Path(MAVPROXY).exists(), reason="mavproxy.py not installed")
 def test_mavproxy_connects_shows_mode_and_arming_arms_and_lists_parameters(tmp_path):
     with SitlProcess("--param", "COM_DISARM_PRFLT=-1") as sitl:

@@ -117,6 +117,7 @@ async def fly(sitl: SitlProcess, observer: Client, kind: str) -> dict:
     return result
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kind", ["attitude", "rate", "actuator"])
 def test_mavsdk_flies_offboard(sitl, observer, kind):
     result = asyncio.run(asyncio.wait_for(fly(sitl, observer, kind), 60.0))

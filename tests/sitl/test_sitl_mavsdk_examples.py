@@ -184,6 +184,7 @@ def check(ok: bool, what: str, out: dict, sitl) -> None:
         pytest.fail(f"{what}: {out}\n--- SITL log tail:\n{sitl.log()[-8000:]}")
 
 
+@pytest.mark.slow
 def test_mavsdk_takeoff_and_land_example(sitl):
     out = run_flow(sitl, takeoff_and_land, 50.0)
     check(out["mode_after_land"] == FlightMode.HOLD, "mode after landing", out, sitl)
@@ -191,6 +192,7 @@ def test_mavsdk_takeoff_and_land_example(sitl):
     assert sitl.alive(), sitl.log()
 
 
+@pytest.mark.slow
 def test_mavsdk_offboard_position_and_velocity_examples(sitl):
     out = run_flow(sitl, offboard_flows, 60.0)
     n, e, d = out["rtl_landed_at"]

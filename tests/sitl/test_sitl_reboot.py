@@ -17,6 +17,7 @@ def sitl():
         yield s
 
 
+@pytest.mark.slow
 def test_reboot_clears_a_crash_and_is_refused_while_armed(sitl):
     api = Client(sitl.offboard_remote)
     try:
@@ -43,6 +44,7 @@ def test_reboot_clears_a_crash_and_is_refused_while_armed(sitl):
         api.close()
 
 
+@pytest.mark.slow
 def test_shutdown_ends_the_sitl(sitl):
     api = Client(sitl.offboard_remote)
     try:
