@@ -1,18 +1,30 @@
 """Controllers: the LDS-MRAC of eq. 28-46 (presets ``paper``, ``recommended``, ``fixed``) and a PX4-style
 PID cascade (``pid``), all behind the :class:`~quad_offboard.control.base.Controller` interface.
 
-``build_controller(preset, estimated, ...)`` (from :mod:`quad_offboard.control.factory`) is exported
-lazily, so that modules the factory itself imports (trajectories) can import ``control.base``.
+The names below are resolved on first use (PEP 562): importing the PX4-like library
+:mod:`quad_offboard.control.px4`, which the SITL flies with, then does not load the design and the
+adaptive law, and the modules ``build_controller`` itself needs can import ``control.base``.
 """
 
-from quad_offboard.control.base import Controller, ControlOutput, ReferenceSample
+from __future__ import annotations
+
+import importlib
+
+_EXPORTS = {
+    "Controller": "quad_offboard.control.base",
+    "ControlOutput": "quad_offboard.control.base",
+    "ReferenceSample": "quad_offboard.trajectories.base",
+    "build_controller": "quad_offboard.control.factory",
+}
 
 __all__ = ["ControlOutput", "Controller", "ReferenceSample", "build_controller"]
 
 
 def __getattr__(name: str):
-    if name == "build_controller":
-        from quad_offboard.control.factory import build_controller
-
-        return build_controller
+    if name in _EXPORTS:
+        return getattr(importlib.import_module(_EXPORTS[name]), name)
     raise AttributeError(f"module 'quad_offboard.control' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))

@@ -14,19 +14,7 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 
 from quad_offboard.design.plant import LinearPlant
-
-
-@dataclass(frozen=True)
-class ReferenceSample:
-    """Desired outputs at time t: ``derivs[i, k]`` = d^k y_d,i / dt^k for k = 0..4 (snap for x, y)."""
-
-    t: float
-    derivs: np.ndarray
-
-    @property
-    def y_d(self) -> np.ndarray:
-        """Desired outputs [z, y, x, psi]."""
-        return self.derivs[:, 0]
+from quad_offboard.trajectories.base import ReferenceSample
 
 
 @dataclass

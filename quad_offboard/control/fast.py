@@ -38,7 +38,7 @@ import math
 
 import numpy as np
 
-from quad_offboard.control.base import ControlOutput, ReferenceSample
+from quad_offboard.control.base import ControlOutput
 from quad_offboard.control.disturbance import (
     DC_MASS,
     DS_F,
@@ -52,6 +52,7 @@ from quad_offboard.control.disturbance import (
 )
 from quad_offboard.control.mrac import MRACController, heading_frame_state, heading_frame_tilt
 from quad_offboard.jit import JIT_AVAILABLE, njit
+from quad_offboard.trajectories.base import ReferenceSample
 from quad_offboard.vehicle.dynamics import motor_mixer_matrix
 
 #: Diagnostics written by the step, in the order of ``out[5 m:]``.

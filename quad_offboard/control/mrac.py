@@ -42,7 +42,7 @@ from typing import Literal
 import numpy as np
 
 from quad_offboard.config import ConfigError
-from quad_offboard.control.base import ControlOutput, ReferenceSample
+from quad_offboard.control.base import ControlOutput
 from quad_offboard.control.disturbance import (
     DS_F,
     DS_TAU,
@@ -60,6 +60,7 @@ from quad_offboard.design.nominal import DesignError
 from quad_offboard.design.plant import LinearPlant
 from quad_offboard.jit import njit
 from quad_offboard.trajectories import reference_input
+from quad_offboard.trajectories.base import ReferenceSample
 from quad_offboard.vehicle.dynamics import inverse_motor_map, net_rotor_speed
 from quad_offboard.vehicle.params import VehicleParams
 

@@ -27,11 +27,12 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from quad_offboard.config import ConfigError, build_dataclass
-from quad_offboard.control.base import ControlOutput, ReferenceSample
+from quad_offboard.control.base import ControlOutput
 from quad_offboard.control.px4 import attitude as _att
 from quad_offboard.control.px4.mixer import gyro_net_rotor_speed
 from quad_offboard.control.px4.rate_control import RateControlGains, RateController, body_rates_kernel
 from quad_offboard.design.plant import LinearPlant, quadrotor_plant, rate_plant
+from quad_offboard.trajectories.base import ReferenceSample
 from quad_offboard.vehicle.dynamics import (
     hover_operating_point,
     motor_mixer_matrix,

@@ -13,8 +13,9 @@ import time
 
 import numpy as np
 
-from quad_offboard.control.base import Controller, ReferenceSample
+from quad_offboard.control.base import Controller
 from quad_offboard.jit import JIT_AVAILABLE, jit_disabled_reason
+from quad_offboard.trajectories.base import ReferenceSample
 
 #: share of the period a controller step may take at p99 in real time
 MAX_SHARE_OF_PERIOD = 0.25

@@ -17,8 +17,9 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.linalg
 
+from quad_offboard.design.errors import DesignError
 from quad_offboard.design.lds import lds_input_order, leading_principal_minors
-from quad_offboard.design.nominal import DesignError, high_frequency_gain, interactor_degrees
+from quad_offboard.design.markov import high_frequency_gain, interactor_degrees
 from quad_offboard.design.plant import LinearPlant
 
 #: The checks the nominal design (eq. 24-27) needs; "leading_minors" (4) is for the LDS of the adaptive law.

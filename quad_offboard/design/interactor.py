@@ -18,7 +18,7 @@ import dataclasses
 
 import numpy as np
 
-from quad_offboard.design.nominal import DesignError
+from quad_offboard.design.errors import DesignError
 from quad_offboard.design.plant import LinearPlant
 
 

@@ -26,7 +26,7 @@ import numpy as np
 import scipy.linalg
 from scipy.linalg import solve_triangular
 
-from quad_offboard.design.nominal import DesignError
+from quad_offboard.design.errors import DesignError
 
 
 def leading_principal_minors(K: np.ndarray) -> np.ndarray:

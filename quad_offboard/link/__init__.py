@@ -1,24 +1,32 @@
 """The companion app's MAVLink link: transports, connection (+ .tlog), autopilot session, telemetry.
 
-See docs/link-api.md.
+See docs/link-api.md. The names below are resolved on first use (PEP 562), so that the SITL, which uses
+only :mod:`quad_offboard.link.signing`, does not load the app's connection and session.
 """
 
-from quad_offboard.link.connection import LinkStats, MavlinkConnection, SourceStats, Subscription
-from quad_offboard.link.session import (
-    AutopilotInfo,
-    AutopilotSession,
-    CommandTimeout,
-    HeartbeatState,
-    LatencyStats,
-    autopilot_flavour,
-)
-from quad_offboard.link.telemetry import SourceAge, TelemetrySample, TelemetryState, quaternion_to_euler
-from quad_offboard.link.tlog import TlogWriter
-from quad_offboard.link.transport import LinkError, LinkUrl, LinkUrlError, parse_url
+from __future__ import annotations
 
-__all__ = [
-    "AutopilotInfo", "AutopilotSession", "CommandTimeout", "HeartbeatState", "LatencyStats",
-    "SourceAge", "TelemetrySample", "TelemetryState", "autopilot_flavour", "quaternion_to_euler",
-    "LinkError", "LinkStats", "LinkUrl", "LinkUrlError", "MavlinkConnection", "SourceStats",
-    "Subscription", "TlogWriter", "parse_url",
-]
+import importlib
+
+_EXPORTS = {
+    **dict.fromkeys(("LinkStats", "MavlinkConnection", "SourceStats", "Subscription"),
+                    "quad_offboard.link.connection"),
+    **dict.fromkeys(("AutopilotInfo", "AutopilotSession", "CommandTimeout", "HeartbeatState", "LatencyStats",
+                     "autopilot_flavour"), "quad_offboard.link.session"),
+    **dict.fromkeys(("SourceAge", "TelemetrySample", "TelemetryState", "quaternion_to_euler"),
+                    "quad_offboard.link.telemetry"),
+    "TlogWriter": "quad_offboard.link.tlog",
+    **dict.fromkeys(("LinkError", "LinkUrl", "LinkUrlError", "parse_url"), "quad_offboard.link.transport"),
+}
+
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str):
+    if name in _EXPORTS:
+        return getattr(importlib.import_module(_EXPORTS[name]), name)
+    raise AttributeError(f"module 'quad_offboard.link' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))

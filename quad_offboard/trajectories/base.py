@@ -8,13 +8,25 @@ order y = [z, y, x, psi] (§2.3). Positions are metres in the scenario frame, he
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from dataclasses import dataclass
 
 import numpy as np
 
-from quad_offboard.control.base import ReferenceSample
-
 #: Number of derivative orders carried (0..4: position to snap; l_i <= 4 for the paper's plant).
 N_DERIVS = 5
+
+
+@dataclass(frozen=True)
+class ReferenceSample:
+    """Desired outputs at time t: ``derivs[i, k]`` = d^k y_d,i / dt^k for k = 0..4 (snap for x, y)."""
+
+    t: float
+    derivs: np.ndarray
+
+    @property
+    def y_d(self) -> np.ndarray:
+        """Desired outputs [z, y, x, psi]."""
+        return self.derivs[:, 0]
 
 
 class Trajectory(ABC):

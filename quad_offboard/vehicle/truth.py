@@ -47,7 +47,7 @@ from typing import Protocol
 import numpy as np
 
 from quad_offboard.jit import njit
-from quad_offboard.scenario import N_DIST, Event, disturbance_rows
+from quad_offboard.vehicle.events import N_DIST, Event, disturbance_rows
 from quad_offboard.vehicle.params import VehicleParams
 
 # --- constants layout ---------------------------------------------------------------------------------
@@ -57,7 +57,7 @@ TC_DRAG_LIN, TC_DRAG_QUAD, TC_DRAG_ANG = 12, 15, 18
 TC_DRAG_TRANS_ON, TC_DRAG_ANG_ON, TC_Z_GUARD = 21, 22, 23
 N_TC = 24
 
-# --- disturbance row layout (:func:`quad_offboard.scenario.disturbance_rows`) ------------------------
+# --- disturbance row layout (:func:`quad_offboard.vehicle.events.disturbance_rows`) ------------------------
 D_FORCE, D_TORQUE, D_MASS, D_EFF = 0, 3, 6, 7
 N_WIND = 3
 
@@ -292,7 +292,7 @@ class DisturbanceSchedule:
 
     The events' effect is piecewise constant between event boundaries (each ``t_s`` and pulse end), so
     when a step's sub-step times share one piece a cached single row (1 x 11) is returned and the
-    kernels broadcast it; otherwise :func:`quad_offboard.scenario.disturbance_rows` evaluates each time.
+    kernels broadcast it; otherwise :func:`quad_offboard.vehicle.events.disturbance_rows` evaluates each time.
     """
 
     def __init__(self, events: tuple[Event, ...] | list[Event]) -> None:
