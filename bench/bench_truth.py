@@ -1,4 +1,4 @@
-"""Benchmark: the one compiled truth stepper (issue 7, quad_offboard/vehicle/truth.py).
+"""Benchmark: the one compiled truth stepper (quad_offboard/vehicle/truth.py).
 
 Measures, as medians (and p99) over many repetitions on this machine:
 
@@ -6,7 +6,7 @@ Measures, as medians (and p99) over many repetitions on this machine:
    dispatch included) and inside one call of 1000 sub-steps (the kernel's own cost);
 2. the plain reference path in the same run: :func:`quad_offboard.sim.closed_loop.actuate` +
    :func:`quad_offboard.vehicle.rk4_step` on :func:`quad_offboard.vehicle.dynamics` (what ``simulate``
-   did per sub-step before issue 7) and the ratio;
+   did per sub-step before the compiled stepper) and the ratio;
 3. a SITL truth ``TruthVehicle.step(0.004, u)`` (4 sub-steps at 1 kHz), default physics and with drag,
    Dryden wind and scripted events.
 
@@ -36,7 +36,8 @@ RESULTS = Path(__file__).resolve().parent / "results" / "bench_truth.json"
 P = load_vehicle("paper")
 P_TRUE = P.scaled(1.1, 1.1)
 U = np.array([-1.1 * P.hover_thrust_n, 0.01, -0.01, 0.002])
-#: measured in this session with the code before issue 7 (Python RK4 in simulate and in the SITL)
+#: measured on the development machine with the code before the compiled stepper (Python RK4 in
+#: simulate and in the SITL)
 BEFORE = {"plain_truth_substep_us_median": 55.6, "sitl_step_4ms_us_median": 304.1}
 
 
@@ -116,7 +117,7 @@ def main() -> None:
         "sitl_step_4ms_us_p99": sitl_default["p99_us"],
         "sitl_step_4ms_drag_gusts_events_us_median": sitl_full["median_us"],
         "sitl_step_4ms_drag_gusts_events_us_p99": sitl_full["p99_us"],
-        "before_issue7": BEFORE,
+        "before_compiled_truth": BEFORE,
         "jit": JIT_AVAILABLE,
         "jit_disabled_reason": jit_disabled_reason(),
         "machine": {"cpu": platform.processor() or platform.machine(), "python": platform.python_version(),

@@ -1,4 +1,4 @@
-"""The claims of the paper's §4-5 against measured figures (issue 2, item 7).
+"""The claims of the paper's §4-5 against measured figures.
 
 Runs every bundled scenario with the ``paper``, ``recommended``, ``fixed`` and ``pid`` presets on the
 nonlinear 110 % plant (in-process, 1 kHz RK4 truth, 250 Hz controller), recomputes the design numbers of

@@ -1,4 +1,4 @@
-"""Delay margin (issue 8): for each preset, the largest measurement delay at which the paper's circle
+"""Delay margin: for each preset, the largest measurement delay at which the paper's circle
 still converges, with the SITL's 20 ms motor lag, in-process on the nonlinear 110 % truth.
 
 "Converges" at a delay d: the run does not diverge (tilt > 80 deg or 100 m out at any tick) and the RMS

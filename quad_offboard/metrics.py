@@ -1,4 +1,4 @@
-"""Figures of merit of a flown trajectory (issue 2, item 6), the same for ``simulate``, ``fly`` and
+"""Figures of merit of a flown trajectory , the same for ``simulate``, ``fly`` and
 ``report LOG``.
 
 Step scenarios (paper §5, Fig. 2), on the stepped output (z for the elevation change):

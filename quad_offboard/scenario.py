@@ -25,7 +25,7 @@ __all__ = ["N_DIST", "Disturbance", "Event", "EventKind", "InitialState", "Scena
 @dataclass(frozen=True)
 class TruthSpec:
     """The true plant relative to the controller's estimates (paper §5: m and J at 110 %), and what
-    surrounds it (issue 8: the in-process truth as rich as the SITL's).
+    surrounds it, modelled in-process as in the SITL.
 
     ``motor_tau_s`` a first-order rotor-speed lag; ``drag`` body-axis drag on the air-relative velocity;
     ``wind`` a mean NED wind plus Dryden gusts (it acts through ``drag`` only, so it needs a translational

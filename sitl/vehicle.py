@@ -16,7 +16,7 @@ Per physics sub-step (``physics_rate_hz``) the commanded wrench u = [F_z, M_x, M
    exceeds its weight, never falls through, and reports ``landed``; a touchdown that is too fast or too
    tilted, or a near-ground tilt beyond ``crash_tilt_deg``, is a crash (``crashed``, ``crash_reason``).
 
-Steps 1-4 are the compiled truth stepper of :mod:`quad_offboard.vehicle.truth` (issue 7), the same
+Steps 1-4 are the compiled truth stepper of :mod:`quad_offboard.vehicle.truth`, the same
 kernels ``quad_offboard simulate`` integrates (there with the scenario's ``truth:`` options, by default
 ideal motors, no drag and no wind). A scenario's ``truth:`` options replace the ``physics:`` ones here
 (:func:`with_truth_options`), so it flies the same environment in both. A step call
@@ -133,7 +133,7 @@ def physics_config_from_dict(data: dict | None, where: str = "physics") -> SitlP
 def with_truth_options(config: SitlPhysicsConfig, truth: TruthSpec) -> SitlPhysicsConfig:
     """*config* with the options a scenario's ``truth:`` sets (None there: keep the physics value), so a
     scenario flies the same motor lag, drag, wind, noise and delay (as ``latency_s``) in the SITL as
-    in-process (issue 8)."""
+    in-process."""
     changes = {name: getattr(truth, name) for name in ("motor_tau_s", "drag", "wind", "noise", "seed")
                if getattr(truth, name) is not None}
     if truth.delay_s is not None:

@@ -1,6 +1,6 @@
 """Wind for the SITL truth model: a constant mean wind plus Dryden turbulence (MIL-F-8785C).
 
-The model lives in :mod:`quad_offboard.vehicle.environment` (one copy, issue 8), so that a scenario's
+The model lives in :mod:`quad_offboard.vehicle.environment` (one copy), so that a scenario's
 ``truth.wind`` flies the same gusts in-process (:func:`quad_offboard.sim.closed_loop.simulate`) as here;
 this module keeps the SITL's import path.
 """

@@ -6,7 +6,7 @@ adapt: true
 # model's own tail 4-5 s after a 1 m step is 0.85 mm on average, which leaves almost nothing of a
 # 1 mm steady-state budget for adaptation transients. x/y at -2.5 rather than -2: the disturbance
 # observer's compensation acts through the tilt, as fast as these poles; with -2 the figure8-gusts
-# scenario kept 35 mm RMS against the pid baseline's 33 mm (20 mm at -2.5; bench/scenarios_issue8.py).
+# scenario kept 35 mm RMS against the pid baseline's 33 mm (20 mm at -2.5; bench/beyond_paper.py).
 poles: [-3.0, -2.5, -2.5, -2.0]
 # F(s) = f(0)/(s+5)^4: one scalar filter of degree max l_i, unit DC gain.
 filter_pole: -5.0

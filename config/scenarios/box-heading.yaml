@@ -1,4 +1,4 @@
-# Issue 8, "every heading, in flight": the 2 m box of `waypoints`, but the heading turns 90 deg per leg
+# Beyond the paper, "every heading, in flight": the 2 m box of `waypoints`, but the heading turns 90 deg per leg
 # (0 -> 90 -> 180 -> 270 -> 360 deg, one full turn while translating), the design at heading 0. The
 # heading follows the same snap-continuous waypoint polynomials as the position (psi is the 4th entry).
 description: "2 m box at 1 m altitude, heading turning 90 deg per leg (design at heading 0)"

@@ -1,4 +1,4 @@
-# Issue 8: the 2 m box of `waypoints` with a payload drop: the true mass falls to 80 % at 10 s (in the
+# Beyond the paper: the 2 m box of `waypoints` with a payload drop: the true mass falls to 80 % at 10 s (in the
 # middle of the second leg), on the 110 % plant, the estimates staying nominal.
 description: "2 m box at 1 m altitude, true mass stepping to 80 % at 10 s (payload drop)"
 duration_s: 24.0

@@ -1,4 +1,4 @@
-# Issue 8: the paper's circle with what a real vehicle adds between the controller and the truth: the
+# Beyond the paper: the paper's circle with what a real vehicle adds between the controller and the truth: the
 # SITL's 20 ms motor lag, a 20 ms measurement delay (telemetry and link) and white sensor noise of an
 # estimator fed by a good position source (2 mm, 1 cm/s, 0.1 deg, 0.3 deg/s gyro). Noise from seed 1.
 description: "Paper circle with sensor noise, 20 ms motor lag and a 20 ms measurement delay"

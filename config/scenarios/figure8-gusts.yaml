@@ -1,4 +1,4 @@
-# Issue 8, "slowly varying disturbances": the figure-8 in a 1 m/s north wind with Dryden gusts (MIL-F-8785C
+# Beyond the paper, "slowly varying disturbances": the figure-8 in a 1 m/s north wind with Dryden gusts (MIL-F-8785C
 # light low-altitude turbulence: sigma_u = sigma_v = 1 m/s, sigma_w = 0.5 m/s, scale lengths 30/30/5 m),
 # acting through linear drag of 0.2 N s/m horizontally. Gust stream from seed 1 (same gusts every run).
 description: "Figure-8 in a 1 m/s wind with Dryden gusts (sigma 1 / 1 / 0.5 m/s) through linear drag"

@@ -1,5 +1,5 @@
-# Issue 8, "the same performance at any design heading": the figure-8 designed and flown at a heading of
-# 45 deg (K_p of eq. 11 is not diagonal there), 110 % plant. Must show: within 2x of `figure8` (heading 0).
+# Beyond the paper, "the same performance at any design heading": the figure-8 designed and flown at a heading of
+# 45 deg (K_p of eq. 11 is not diagonal there), 110 % plant. Expected: within 2x of `figure8` (heading 0).
 description: "Figure-8 designed and flown at a heading of 45 deg"
 duration_s: 24.0
 metrics: path

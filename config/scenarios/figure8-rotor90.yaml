@@ -1,5 +1,5 @@
-# Issue 8, "constant disturbances": rotor 1 drops to 90 % efficiency at 4 s (a tired motor, or a CG
-# offset): a constant roll/pitch/yaw torque and a thrust loss no trim term covers. Must show: back under
+# Beyond the paper, "constant disturbances": rotor 1 drops to 90 % efficiency at 4 s (a tired motor, or a CG
+# offset): a constant roll/pitch/yaw torque and a thrust loss no trim term covers. Expected: back under
 # 5 mm RMS within 8 s of the event, altitude RMS under 5 mm.
 description: "Figure-8 with rotor 1 at 90 % efficiency from 4 s"
 duration_s: 24.0

@@ -1,4 +1,4 @@
-# Issue 8, "constant disturbances", as air rather than a scripted force: a steady 2 m/s east wind from
+# Beyond the paper, "constant disturbances", as air rather than a scripted force: a steady 2 m/s east wind from
 # t = 0 acting through body-axis linear drag of 0.2 N s/m horizontally (0.4 N on a hovering vehicle, the
 # light wind of `figure8-wind`, but varying with the vehicle's own velocity and attitude, as drag does).
 description: "Figure-8 in a steady 2 m/s east wind through linear drag (0.2 N s/m)"

@@ -1,5 +1,5 @@
-# Issue 8, "constant disturbances": the figure-8 with a steady 0.4 N horizontal force (north) from 4 s
-# and left on: a light wind as a force, the vehicle cannot escape it. Must show: back under 5 mm RMS
+# Beyond the paper, "constant disturbances": the figure-8 with a steady 0.4 N horizontal force (north) from 4 s
+# and left on: a light wind as a force, the vehicle cannot escape it. Expected: back under 5 mm RMS
 # within 8 s of the event (the last 4 s of this 24 s run are 16-20 s after it).
 description: "Figure-8 with a steady 0.4 N horizontal (north) force from 4 s"
 duration_s: 24.0

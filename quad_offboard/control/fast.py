@@ -15,7 +15,7 @@ object it is built from:
   robust modifications) is written out with explicit loops over preallocated arrays: one compiled call
   per period, no allocation, no BLAS on 4x4 matrices.
 
-It is checked equal to the specification at every tick (``tests/test_fast_controller.py``: every preset,
+It is checked equal to the specification at every tick (``tests/control/test_fast_controller.py``: every preset,
 both plants, every bundled scenario, 1e-9 relative on u). A change of the adaptive law is made in
 :mod:`quad_offboard.control.mrac` first and then here; that test fails until both agree.
 

@@ -4,7 +4,7 @@ Any K_p whose leading principal minors Delta_1, ..., Delta_m are all nonzero can
 K_p = L D S with L unit lower triangular, S = S^T > 0 and
 D = diag{sign(Delta_1) gamma_1, ..., sign(Delta_m / Delta_{m-1}) gamma_m} for *any* gamma_i > 0.
 
-Construction (proved by the property tests in ``tests/test_design_lds.py``): nonzero leading minors
+Construction (proved by the property tests in ``tests/control/test_design_lds.py``): nonzero leading minors
 are exactly the condition for the unpivoted factorisation K_p = L_1 D* U (L_1 unit lower, U unit upper
 triangular, D* = diag{Delta_1, Delta_2/Delta_1, ..., Delta_m/Delta_{m-1}} the pivots). Given gamma,
 let D = diag{sign(D*_i) gamma_i} and D_s = D^{-1} D* (a positive diagonal matrix). Then

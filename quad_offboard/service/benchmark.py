@@ -112,8 +112,8 @@ def machine() -> dict:
             "loadavg_1min_at_end": load[0]}
 
 
-#: Figures of the same benchmark before the real-time/lockstep plumbing of issue 7 (recommended
-#: controller, the committed bench/results/bench_fly.json, load 4.5; lockstep: circle, fixed, load 0.9)
+#: Figures of the same benchmark before the real-time loop ran on a fixed grid and lockstep without waits
+#: (recommended controller, the committed bench/results/bench_fly.json, load 4.5; lockstep: circle, fixed, load 0.9)
 BEFORE = {"loop_jitter_p50_ms": 0.886, "loop_jitter_p99_ms": 4.195, "latency_p50_ms": 1.764,
           "latency_p99_ms": 7.268, "lockstep_realtime_factor": 2.45}
 RANGE_KEYS = ("loop_jitter_p50_ms", "loop_jitter_p99_ms", "latency_p50_ms", "latency_p99_ms", "compute_p99_ms",

@@ -1,4 +1,4 @@
-"""Fill the link engineer's :class:`~quad_offboard.dashboard.DashboardSnapshot` from a running flight
+"""Fill the :class:`~quad_offboard.dashboard.DashboardSnapshot` from a running flight
 (>= 10 Hz, rendered by ``quad_offboard.dashboard``) and route its keys (l land, h hold, q quit)."""
 
 from __future__ import annotations

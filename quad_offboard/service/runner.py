@@ -119,7 +119,7 @@ class FlyRequest:
 
 class TickRecorder:
     """Collects the control phase, one entry per controller tick, and writes each tick to the
-    controller log (the sim engineer's :class:`ControllerLogWriter`, flushed every row) at once.
+    controller log (:class:`ControllerLogWriter`, flushed every row) at once.
 
     Kept as flat ``array('d')`` columns, not one object per tick: a 20 s flight at 250 Hz used to keep
     5000 :class:`ControlOutput` objects, dicts and arrays (memory, and objects for the garbage collector
@@ -240,7 +240,7 @@ def position_in_scenario(x_local: np.ndarray, scenario: Scenario) -> np.ndarray:
 
 
 def build_flight_controller(cfg: FlyConfig, params: VehicleParams, heading_rad: float) -> Controller:
-    """The same controller object the in-process simulation builds (MRAC engineer's factory)."""
+    """The same controller object the in-process simulation builds (:func:`quad_offboard.control.build_controller`)."""
     from quad_offboard.control.factory import build_controller
 
     plant_kind = "rates" if cfg.output == "rates" else "thrust-torque"
@@ -590,7 +590,7 @@ class FlightRunner:
     async def _watchdog(self) -> None:
         """Telemetry timeout and link loss, checked every 10 ms of wall time.
 
-        In lockstep the telemetry timeout counts simulated time (issue 10): a SITL starved of CPU only
+        In lockstep the telemetry timeout counts simulated time: a SITL starved of CPU only
         runs slower, and time there moves only when the loop answers, so a wall-clock timeout would
         fail safe on a healthy flight; a dead SITL is caught by ``lockstep_link_timeout_s`` of wall
         time without any message instead."""

@@ -1,4 +1,4 @@
-"""In-process closed-loop simulation (issue 2, item 6): nonlinear eq. 5 truth, RK4 at 1 kHz, the
+"""In-process closed-loop simulation: nonlinear eq. 5 truth, RK4 at 1 kHz, the
 sampled-data controller at 250 Hz, scripted events, and a PX4-like rate loop for the rate plant."""
 
 from quad_offboard.sim.closed_loop import (

@@ -61,7 +61,7 @@ class Draw:
 
     ``mass_scale`` / ``inertia_scale`` replace the scenario's truth scales when given; ``force_ned`` is a
     steady external force (N) from ``force_from_s``; ``rotor_efficiency`` scales each rotor's thrust from
-    ``efficiency_from_s``. The environment (issue 8; None: the scenario's ``truth:`` option, whose own
+    ``efficiency_from_s``. The environment (None: the scenario's ``truth:`` option, whose own
     None is the in-process default): ``motor_tau_s`` a first-order motor lag (0: ideal), ``drag``,
     ``wind`` (mean + Dryden gusts, through the drag), ``noise`` sensor noise, ``delay_s`` measurement
     delay, ``seed`` the gust and noise streams (:class:`quad_offboard.sim.environment.TruthOptions`).
@@ -335,7 +335,7 @@ def run_batch(jobs: list[BatchJob], *, rate_hz: float = 250.0, physics_hz: float
     CI = np.zeros((n, nci), dtype=np.int64)
     ST = np.zeros((n, nst))
     X = np.zeros((n, 12))
-    # the environment of each vehicle (issue 8): its random streams drawn here, once per distinct
+    # the environment of each vehicle: its random streams drawn here, once per distinct
     # (options, length), exactly as simulate's Python loop draws them
     opts = [job.draw.options(sc.truth) for job, sc in zip(jobs, scenarios)]
     n_steps = (n_ticks - 1) * n_sub

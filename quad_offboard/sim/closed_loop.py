@@ -1,4 +1,4 @@
-"""In-process closed-loop simulation (issue 2, item 6): the nonlinear eq. 5 truth integrated by fixed-step
+"""In-process closed-loop simulation: the nonlinear eq. 5 truth integrated by fixed-step
 RK4 (default 1 kHz) under a sampled-data controller (default 250 Hz, zero-order hold).
 
 The controller is any object of the :class:`quad_offboard.control.base.Controller` protocol -- the same
@@ -10,13 +10,13 @@ thrust scaled by the motor efficiencies -> :func:`motor_map` back to [F_z, M_x, 
 net rotor speed Omega_r of the gyroscopic term from the same rotor speeds. For the rate plant the
 commanded body rates pass through the PX4-like :class:`quad_offboard.sim.rate_loop.RateLoop` first.
 
-The truth is integrated by the compiled stepper of :mod:`quad_offboard.vehicle.truth` (issue 7), the
+The truth is integrated by the compiled stepper of :mod:`quad_offboard.vehicle.truth`, the
 same kernels as the SITL's :class:`sitl.vehicle.TruthVehicle`, without ground: ``simulate`` is the SITL's
 truth, not a second copy. Events are sampled at the middle of each physics sub-step, as in the SITL (an
 event time on a sub-step boundary is then not moved by a rounding error in t). Without numba (or with
 ``QUAD_OFFBOARD_NO_JIT=1``) the same kernels run as plain Python, slower.
 
-A scenario's ``truth:`` options (issue 8; :class:`quad_offboard.sim.environment.TruthOptions`, the SITL's
+A scenario's ``truth:`` options (:class:`quad_offboard.sim.environment.TruthOptions`, the SITL's
 models of :mod:`quad_offboard.vehicle.environment`) add a first-order motor lag, drag, a mean wind with
 Dryden gusts (through the drag), white sensor noise and a measurement delay; by default there is none of
 them (ideal motors, eq. 5 exactly, the exact current state). The gusts of every sub-step and the noise of
@@ -155,7 +155,7 @@ def simulate(scenario: Scenario, controller: Controller, *, estimated: VehiclePa
     n_ticks = int(math.floor(duration / controller.period_s + 1e-9)) + 1
     rate_loop = RateLoop(estimated, cfg.rate_loop) if plant_kind == "rates" else None
 
-    # the scenario's truth options (issue 8): motor lag, drag, wind, noise, delay; the random streams
+    # the scenario's truth options: motor lag, drag, wind, noise, delay; the random streams
     # drawn once here, as the compiled loop draws them (quad_offboard.sim.environment)
     opts = TruthOptions.of(scenario.truth)
     wind = opts.wind_rows(cfg.physics_hz, (n_ticks - 1) * n_sub)

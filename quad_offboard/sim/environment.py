@@ -1,4 +1,4 @@
-"""What surrounds the in-process truth (issue 8): motor lag, drag, mean wind + Dryden gusts, sensor noise
+"""What surrounds the in-process truth: motor lag, drag, mean wind + Dryden gusts, sensor noise
 and measurement delay, for both loops of :func:`quad_offboard.sim.closed_loop.simulate` (the Python tick
 loop and the compiled :func:`quad_offboard.sim.batch.fly_one`).
 

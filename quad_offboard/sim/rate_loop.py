@@ -9,7 +9,7 @@ same default gains, the same mixer with desaturation and saturation flags, and t
 runs its rate loop once per control period (``control_period_s`` / ``lockstep.period_s``, 4 ms by
 default) and holds the output over the physics sub-steps; :class:`RateLoop` does the same at
 ``RateLoopGains.rate_hz`` (default 250 Hz), so ``simulate --plant rates`` and ``fly --output rates``
-against the SITL fly one autopilot (tests/test_px4lib.py checks it call for call).
+against the SITL fly one autopilot (tests/control/test_px4lib.py checks it call for call).
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Reference generation (issue 2, item 5): trajectories y_d = [z, y, x, psi] with analytic derivatives
+"""Reference generation: trajectories y_d = [z, y, x, psi] with analytic derivatives
 up to snap, and the reference input r = xi_m(s)[y_d] of eq. 24.
 
 >>> traj = build_trajectory({"type": "circle", "radius_m": 0.5, "period_s": 4.0})

@@ -1,4 +1,4 @@
-"""The trajectory types of a scenario's ``reference:`` block (issue 2, item 5).
+"""The trajectory types of a scenario's ``reference:`` block.
 
 ``hover`` holds a point; ``step`` jumps at t_step_s (the paper's §5 elevation change: y_d jumps and
 all its derivatives are zero, so r = d_i(0) y_d and the reference model shapes the response);

@@ -1,7 +1,7 @@
 """The air and the sensors around the truth model, shared by the in-process simulation
 (:func:`quad_offboard.sim.closed_loop.simulate`, :mod:`quad_offboard.sim.batch`, a scenario's ``truth:``)
 and the SITL (:mod:`sitl.vehicle`, :mod:`sitl.wind` re-export these): aerodynamic drag, a constant mean
-wind plus Dryden turbulence (MIL-F-8785C) and white sensor noise. One copy of each model (issue 8): the
+wind plus Dryden turbulence (MIL-F-8785C) and white sensor noise. One copy of each model: the
 classes live here, in ``quad_offboard``, because the in-process simulation must not depend on the ``sitl``
 package, while the SITL already depends on ``quad_offboard`` (its truth kernels are
 :mod:`quad_offboard.vehicle.truth`).

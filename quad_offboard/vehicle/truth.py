@@ -1,10 +1,10 @@
-"""The one compiled truth stepper (issue 7): eq. 5 with the motor map of eq. 4, rotor saturation, motor
+"""The one compiled truth stepper: eq. 5 with the motor map of eq. 4, rotor saturation, motor
 lag, per-rotor efficiency, payload mass, drag on the air-relative velocity and RK4, shared by
 ``quad_offboard.sim.closed_loop.simulate``, the SITL's :class:`sitl.vehicle.TruthVehicle` and the batch
 runner.
 
 :mod:`quad_offboard.vehicle.dynamics` stays the readable specification; these kernels compute the same
-numbers (tests/test_truth_model.py checks the derivative and the RK4 step against it to 1e-12).
+numbers (tests/sim/test_truth_model.py checks the derivative and the RK4 step against it to 1e-12).
 
 Kernels (numba ``@njit(cache=True)`` via :mod:`quad_offboard.jit`; plain Python when it is off). All
 arrays are C-contiguous float64; nothing is allocated inside, so they can be called from other njit

@@ -1,4 +1,4 @@
-"""The PX4-style cascade PID baseline (issue 2 item 4 'pid' preset): structure, limits, closed loop."""
+"""The PX4-style cascade PID baseline (the 'pid' preset): structure, limits, closed loop."""
 
 import numpy as np
 import pytest

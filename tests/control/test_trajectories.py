@@ -1,4 +1,4 @@
-"""Reference generation (issue 2 item 5): analytic derivatives, r = xi_m(s)[y_d], config errors."""
+"""Reference generation: analytic derivatives, r = xi_m(s)[y_d], config errors."""
 
 import numpy as np
 import pytest

@@ -1,4 +1,4 @@
-"""Link layer over real datagrams/streams between real processes (tests/link_peer.py, pymavlink)."""
+"""Link layer over real datagrams/streams between real processes (tests/link/link_peer.py, pymavlink)."""
 
 from __future__ import annotations
 

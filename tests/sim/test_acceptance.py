@@ -1,4 +1,4 @@
-"""Acceptance ("Must show", issue 2) on the NONLINEAR 110 % plant through the in-process simulator.
+"""Acceptance on the NONLINEAR 110 % plant through the in-process simulator.
 
 recommended: elevation overshoot < 1 %, t90 <= 3.0 s, steady-state error < 1 mm, pulse back within
 2 cm in <= 4.0 s; elevation-persistent back within 2 cm in <= 6.5 s; circle RMS position error over the

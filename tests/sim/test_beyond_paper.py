@@ -44,7 +44,7 @@ def test_recommended_never_diverges_and_is_no_worse_than_pid(scenario):
 @pytest.mark.parametrize("scenario", ["figure8-wind", "figure8-rotor90"])
 def test_constant_disturbance_rejected_within_8s(scenario):
     """A steady 0.4 N force or a rotor at 90 % from t = 4 s on the figure-8: back under 5 mm RMS within
-    8 s of the event, altitude under 5 mm RMS (the fixed design keeps ~1 m; issue 8)."""
+    8 s of the event, altitude under 5 mm RMS (the fixed design keeps ~1 m)."""
     sc = load_scenario(scenario)
     t_event = min(ev.t_s for ev in sc.events)
     rec = flown(scenario, "recommended")

@@ -1,4 +1,4 @@
-"""Metrics (issue 2 item 6) on synthetic signals whose answers are known in closed form."""
+"""Metrics on synthetic signals whose answers are known in closed form."""
 
 import numpy as np
 import pytest

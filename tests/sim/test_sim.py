@@ -1,4 +1,4 @@
-"""In-process closed loop (issue 2 item 6): truth, events, motor map, rate loop, divergence, sampling."""
+"""In-process closed loop: truth, events, motor map, rate loop, divergence, sampling."""
 
 import math
 

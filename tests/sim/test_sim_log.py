@@ -1,4 +1,4 @@
-"""Controller log (issue 4): written per tick, flushed, read back; report metrics equal simulate's."""
+"""Controller log: written per tick, flushed, read back; report metrics equal simulate's."""
 
 import json
 

@@ -1,4 +1,4 @@
-"""The bundled scenarios say exactly what the paper's §5 (and issue 2) say; bad scenario files are
+"""The bundled scenarios say exactly what the paper's §5 says; bad scenario files are
 reported with the key to fix."""
 
 import numpy as np

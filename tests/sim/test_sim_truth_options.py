@@ -1,4 +1,4 @@
-"""A scenario's truth options (issue 8): motor lag, drag, mean wind + Dryden gusts, sensor noise and
+"""A scenario's truth options: motor lag, drag, mean wind + Dryden gusts, sensor noise and
 measurement delay in-process. Each changes the flight; the Python loop and the compiled loop stay bit-equal
 with all of them; the random streams are the SITL's; YAML mistakes are reported with the key to fix."""
 
@@ -192,7 +192,7 @@ def test_yaml_errors_name_the_key(tmp_path, truth, match):
 
 @pytest.mark.parametrize("name", ["box-heading", "figure8-wind", "figure8-steady-wind", "figure8-rotor90",
                                   "figure8-heading45", "box-payload-drop", "figure8-gusts", "circle-noise-delay"])
-def test_issue8_scenarios_are_bundled(name):
+def test_the_beyond_paper_scenarios_are_bundled(name):
     sc = load_scenario(name)
     assert sc.metrics == "path" and (sc.truth.mass_scale, sc.truth.inertia_scale) == (1.1, 1.1)
 

@@ -1,4 +1,4 @@
-"""The one compiled truth stepper (issue 7, quad_offboard/vehicle/truth.py) against the readable
+"""The one compiled truth stepper (quad_offboard/vehicle/truth.py) against the readable
 specification (quad_offboard/vehicle/dynamics.py: eq. 4, eq. 5, RK4), its plain-Python fallback, and the
 two users: ``simulate`` (figures unchanged) and the SITL's ``TruthVehicle``."""
 
@@ -59,7 +59,7 @@ def random_case(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, float
 
 
 def readable_drag(x: np.ndarray, wind: np.ndarray, d: DragConfig) -> tuple[np.ndarray, np.ndarray]:
-    """sitl/vehicle.py's drag before issue 7 (the readable form)."""
+    """sitl/vehicle.py's drag as it was written before the compiled stepper (the readable form)."""
     R = rotation_matrix(x[3], x[4], x[5])
     v_b = R.T @ (x[6:9] - wind)
     f_b = -np.asarray(d.linear_n_s_m) * v_b - np.asarray(d.quadratic_n_s2_m2) * np.abs(v_b) * v_b
@@ -141,7 +141,7 @@ def test_substeps_equal_the_readable_loop_with_events_and_guard():
     u_cmd = np.array([-1.05 * P.hover_thrust_n, 0.003, -0.002, 0.0005])
     x, rotor = x0.copy(), np.full(4, 500.0)
     assert truth_substeps(st.tc, x, rotor, u_cmd, rows, wind, h, n, st.out) == n
-    # the readable path: lag, eq. 4 with efficiency, eq. 5 with drag, RK4 (sitl/vehicle.py before issue 7)
+    # the readable path: lag, eq. 4 with efficiency, eq. 5 with drag, RK4 (sitl/vehicle.py before the compiled stepper)
     xr, wr = x0.copy(), np.full(4, 500.0)
     w_cmd = inverse_motor_map(u_cmd, P)
     alpha = 1.0 - math.exp(-h / 0.02)

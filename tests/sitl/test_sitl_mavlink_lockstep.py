@@ -111,7 +111,7 @@ def test_time_is_frozen_without_setpoints_but_commands_are_answered(client):
 @pytest.mark.slow
 def test_a_stale_answer_of_the_controller_repeats_the_tick_burst_at_once(client):
     """A lost tick burst: the client answers the previous tick again and gets burst k again at once,
-    not after the 1 s keep-alive (issue 10: a lost datagram must not end in a telemetry timeout)."""
+    not after the 1 s keep-alive (a lost datagram must not end in a telemetry timeout)."""
     _, _, lp = tick(client, None)
     setpoint(client, lp.time_boot_ms)
     _, _, lp = tick(client, lp.time_boot_ms)  # the client is the controller; now at tick k

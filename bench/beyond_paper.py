@@ -1,4 +1,4 @@
-"""Issue 8 figures: every bundled scenario x {recommended, fixed, pid} in-process (nonlinear truth, the
+"""Beyond the paper: every bundled scenario x {recommended, fixed, pid} in-process (nonlinear truth, the
 scenario's own truth options: motor lag, drag, wind, gusts, noise, delay), reported, never tuned.
 
 Per run: RMS of the horizontal error over the last 4 s, RMS of the altitude error over the last 4 s,
@@ -7,9 +7,9 @@ the maximum horizontal error, and whether (and when, and why) it diverged (tilt 
 scenarios included (there the horizontal error is the hold error and the altitude RMS the step's tail),
 so one table covers them all. Each controller is designed at the scenario's ``heading_deg``.
 
-Writes ``bench/results/scenarios_issue8.json`` and prints a table.
+Writes ``bench/results/beyond_paper.json`` and prints a table.
 
-    .venv/bin/python bench/scenarios_issue8.py [--scenarios box-heading ...] [--presets recommended ...]
+    .venv/bin/python bench/beyond_paper.py [--scenarios box-heading ...] [--presets recommended ...]
 """
 
 from __future__ import annotations
@@ -32,7 +32,7 @@ from quad_offboard.vehicle import load_vehicle
 
 PRESETS = ("recommended", "fixed", "pid")
 ROOT = Path(__file__).resolve().parent.parent
-OUT = ROOT / "bench" / "results" / "scenarios_issue8.json"
+OUT = ROOT / "bench" / "results" / "beyond_paper.json"
 
 
 def fly(scenario: str, preset: str) -> dict:
