@@ -38,7 +38,8 @@ from pymavlink.dialects.v20 import common as mavlink
 from quad_offboard.control.base import Controller, ControlOutput
 from quad_offboard.control.predictor import DelayPredictor
 from quad_offboard.logs.controller_log import TIMING_FIELDS, ControllerLogWriter, FlightRecord
-from quad_offboard.metrics import compute_metrics, metric_spec
+from quad_offboard.logs.record import flight_meta, flight_record
+from quad_offboard.metrics import compute_metrics
 from quad_offboard.scenario import Scenario
 from quad_offboard.service import handshake
 from quad_offboard.service.config import FlyConfig
@@ -58,7 +59,7 @@ from quad_offboard.service.supervisor import (
 )
 from quad_offboard.service.timing import FixedRateClock, GcGuard, PhaseLock, RealtimePriority, TimingStats
 from quad_offboard.sim.closed_loop import divergence
-from quad_offboard.vehicle.dynamics import INPUT_NAMES, OUTPUT_INDICES, RATE_INPUT_NAMES
+from quad_offboard.vehicle.dynamics import INPUT_NAMES, RATE_INPUT_NAMES
 from quad_offboard.vehicle.params import VehicleParams, load_vehicle
 
 log = logging.getLogger("quad_offboard.service")
@@ -179,18 +180,9 @@ class TickRecorder:
 
     def record(self, summary: dict[str, Any]) -> FlightRecord:
         """The flown ticks as the shared :class:`FlightRecord` (what ``compute_metrics`` reads)."""
-        n = len(self.t)
-        x = np.array(self._x, float).reshape(n, 12)
-
-        def col(name: str) -> np.ndarray:
-            return np.array(self._cols[name], float).reshape(n, 4)
-
-        return FlightRecord(
-            meta=dict(self.meta, input_names=list(self.input_names)), t=np.array(self.t, float), x=x,
-            y=x[:, list(OUTPUT_INDICES)], y_m=col("y_m"), y_d=col("y_d"), e=col("e"), r=col("r"), u=col("u"),
-            diagnostics={k: np.array(v, float) for k, v in sorted(self.diagnostics.items())},
-            timing={k: np.array(v, float) for k, v in self.timing.items()},
-            summary=summary)
+        return flight_record(dict(self.meta, input_names=list(self.input_names)), self.t, self._x,
+                             **self._cols, diagnostics=dict(sorted(self.diagnostics.items())), timing=self.timing,
+                             summary=summary)
 
     def close(self, summary: dict[str, Any]) -> None:
         if self.writer is not None:
@@ -779,14 +771,11 @@ class FlightRunner:
         plant_kind = self.controller.plant.kind
         self.predictor = None if self.req.lockstep or cfg.delay_compensation == "off" else \
             DelayPredictor(self.params, plant_kind)
-        meta = {
-            "source": "fly", "scenario": self.req.scenario.name, "controller": cfg.controller,
-            "plant_kind": plant_kind, "rate_hz": cfg.rate_hz, "duration_s": self.req.duration,
-            "metric_spec": metric_spec(self.req.scenario).as_dict(), "url": self.req.url,
-            "lockstep": self.req.lockstep, "output": cfg.output, "autopilot": self.flavour,
-        }
-        log_path = self.req.log_dir / "controller_log.csv" if self.req.log_dir else None
         names = RATE_INPUT_NAMES if plant_kind == "rates" else INPUT_NAMES
+        meta = flight_meta("fly", self.req.scenario, cfg.controller, plant_kind, cfg.rate_hz, self.req.duration,
+                           names, url=self.req.url, lockstep=self.req.lockstep, output=cfg.output,
+                           autopilot=self.flavour)
+        log_path = self.req.log_dir / "controller_log.csv" if self.req.log_dir else None
         self.recorder = TickRecorder(meta, names, log_path)
         if abs(1.0 / self.controller.period_s - cfg.rate_hz) > 1e-6 * cfg.rate_hz:
             raise FlightAbort(EXIT_ERROR, f"controller period {self.controller.period_s} s does not match "

@@ -38,10 +38,11 @@ import numpy as np
 from quad_offboard.control.fast import DIAGNOSTIC_NAMES, N_DIAG, FastMRACController, mrac_step
 from quad_offboard.jit import JIT_AVAILABLE, njit, prange
 from quad_offboard.logs.controller_log import TIMING_FIELDS, FlightRecord
-from quad_offboard.metrics import LAST_WINDOW_S, metric_spec
+from quad_offboard.logs.record import divergence_summary, flight_meta, flight_record
+from quad_offboard.metrics import LAST_WINDOW_S
 from quad_offboard.scenario import Scenario, TruthSpec, disturbance_rows, load_scenario
 from quad_offboard.sim.environment import TruthOptions, initial_rotor_speeds, measure_state
-from quad_offboard.vehicle.dynamics import INPUT_NAMES, OUTPUT_INDICES
+from quad_offboard.vehicle.dynamics import INPUT_NAMES
 from quad_offboard.vehicle.environment import DragConfig, NoiseConfig, WindConfig
 from quad_offboard.vehicle.params import VehicleParams, load_vehicle
 from quad_offboard.vehicle.truth import D_EFF, D_FORCE, N_OUT, truth_constants, truth_substeps
@@ -458,19 +459,12 @@ def _flight_record(sc: Scenario, ctrl: FastMRACController, name: str, physics_hz
     timing = {k: np.full(n, math.nan) for k in TIMING_FIELDS}
     timing["loop_dt_ms"] = np.full(n, period * 1e3)
     timing["compute_ms"] = np.full(n, compute_ms)
-    meta = {
-        "source": "simulate", "scenario": sc.name, "controller": name, "plant_kind": "thrust-torque",
-        "rate_hz": 1.0 / period, "physics_hz": physics_hz, "duration_s": duration,
-        "input_names": list(INPUT_NAMES), "metric_spec": metric_spec(sc).as_dict(),
-    }
+    meta = flight_meta("simulate", sc, name, "thrust-torque", 1.0 / period, duration, INPUT_NAMES,
+                       physics_hz=physics_hz)
     t = np.arange(n) * n_sub / physics_hz
-    return FlightRecord(
-        meta=meta, t=t, x=x.copy(), y=x[:, list(OUTPUT_INDICES)].copy(), y_m=out[:, 2 * m : 3 * m].copy(),
-        y_d=np.ascontiguousarray(y_d), e=out[:, 3 * m : 4 * m].copy(), r=out[:, 4 * m : 5 * m].copy(),
-        u=out[:, 0:m].copy(), diagnostics=diagnostics, timing=timing,
-        summary={"diverged": cause is not None, "divergence": cause, "diverged_at_s": diverged_at,
-                 "t_end_s": float(t[-1]) if n else 0.0},
-    )
+    return flight_record(
+        meta, t, x, y_d=y_d, y_m=out[:, 2 * m : 3 * m], e=out[:, 3 * m : 4 * m], r=out[:, 4 * m : 5 * m],
+        u=out[:, 0:m], diagnostics=diagnostics, timing=timing, summary=divergence_summary(cause, diverged_at, t))
 
 
 def simulate_compiled(scenario: Scenario, controller: FastMRACController, *, estimated: VehicleParams | None,

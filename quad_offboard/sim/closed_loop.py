@@ -43,14 +43,13 @@ import numpy as np
 
 from quad_offboard.control.base import Controller, ControlOutput
 from quad_offboard.logs.controller_log import TIMING_FIELDS, ControllerLogWriter, FlightRecord
-from quad_offboard.metrics import metric_spec
+from quad_offboard.logs.record import divergence_summary, flight_meta, flight_record
 from quad_offboard.scenario import Scenario
 from quad_offboard.sim.environment import TruthOptions, initial_rotor_speeds, measure_state
 from quad_offboard.sim.rate_loop import RateLoop, RateLoopGains
 from quad_offboard.trajectories import Trajectory
 from quad_offboard.vehicle.dynamics import (
     INPUT_NAMES,
-    OUTPUT_INDICES,
     RATE_INPUT_NAMES,
     inverse_motor_map,
     motor_map,
@@ -244,24 +243,12 @@ def _record(scenario: Scenario, controller: Controller, controller_name: str | N
 
     keys = sorted({k for o in outs for k, v in o.diagnostics.items() if np.isscalar(v)})
     diagnostics = {k: np.array([float(o.diagnostics.get(k, math.nan)) for o in outs]) for k in keys}
-    x = np.array(rec_x).reshape(n, 12)
-    meta = {
-        "source": "simulate",
-        "scenario": scenario.name,
-        "controller": controller_name or controller.name,
-        "plant_kind": plant_kind,
-        "rate_hz": 1.0 / controller.period_s,
-        "physics_hz": cfg.physics_hz,
-        "duration_s": duration,
-        "input_names": list(RATE_INPUT_NAMES if plant_kind == "rates" else INPUT_NAMES),
-        "metric_spec": metric_spec(scenario).as_dict(),
-    }
-    return FlightRecord(
-        meta=meta, t=np.array(rec_t, float), x=x,
-        y=x[:, list(OUTPUT_INDICES)] if n else np.zeros((0, 4)),
-        y_m=stack(lambda o: o.y_m, 4), y_d=np.array(rec_yd).reshape(n, 4), e=stack(lambda o: o.e, 4),
-        r=stack(lambda o: o.r, 4), u=stack(lambda o: o.u, 4), diagnostics=diagnostics,
-        timing={k: np.array([tt[k] for tt in timing], float) for k in TIMING_FIELDS},
-        summary={"diverged": reason is not None, "divergence": reason, "diverged_at_s": diverged_at,
-                 "t_end_s": float(rec_t[-1]) if rec_t else 0.0},
-    )
+    meta = flight_meta("simulate", scenario, controller_name or controller.name, plant_kind,
+                       1.0 / controller.period_s, duration,
+                       RATE_INPUT_NAMES if plant_kind == "rates" else INPUT_NAMES, physics_hz=cfg.physics_hz)
+    t = np.array(rec_t, float)
+    return flight_record(
+        meta, t, np.array(rec_x).reshape(n, 12), y_d=np.array(rec_yd).reshape(n, 4), y_m=stack(lambda o: o.y_m, 4),
+        e=stack(lambda o: o.e, 4), r=stack(lambda o: o.r, 4), u=stack(lambda o: o.u, 4), diagnostics=diagnostics,
+        timing={k: [tt[k] for tt in timing] for k in TIMING_FIELDS},
+        summary=divergence_summary(reason, diverged_at, t))
