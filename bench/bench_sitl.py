@@ -39,12 +39,12 @@ import numpy as np
 
 os.environ.setdefault("MAVLINK20", "1")
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "tests"))
-from _sitl_harness import Client, SitlProcess  # noqa: E402
 from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 
+from quad_offboard.service.sitl_process import start_sitl  # noqa: E402
 from quad_offboard.vehicle.params import load_vehicle  # noqa: E402
 from sitl.autopilot import px4_custom_mode  # noqa: E402
+from sitl.client import Client  # noqa: E402
 from sitl.config import LinkConfig, load_sitl_config  # noqa: E402
 from sitl.runner import Sitl  # noqa: E402
 
@@ -78,8 +78,8 @@ def tick_cost(n: int) -> dict:
 
 
 def pacing(speed: float, seconds: float) -> dict:
-    with SitlProcess("--speed", f"{speed:g}", gcs=False) as sitl:
-        c = Client(sitl.offboard_remote)
+    with start_sitl(extra=("--speed", f"{speed:g}")) as sitl:
+        c = Client(sitl.app_port)
         for mid in (M.MAVLINK_MSG_ID_ODOMETRY, M.MAVLINK_MSG_ID_HIGHRES_IMU,
                     M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED):
             # keep the client's own load small
@@ -114,7 +114,7 @@ def pacing(speed: float, seconds: float) -> dict:
 
 def idle_cpu(seconds: float) -> dict:
     """CPU of a disarmed ``quad-sitl`` that nobody talks to, % of one core."""
-    with SitlProcess() as sitl:
+    with start_sitl(gcs=True) as sitl:
         time.sleep(2.0)  # start-up (imports, first compiled call) is not idling
         tick = os.sysconf("SC_CLK_TCK")
 
@@ -129,8 +129,8 @@ def idle_cpu(seconds: float) -> dict:
 
 
 def lockstep(ticks: int, fly: bool, odometry_only: bool = False) -> dict:
-    with SitlProcess("--lockstep", gcs=False) as sitl:
-        c = Client(sitl.offboard_remote)
+    with start_sitl(lockstep=True) as sitl:
+        c = Client(sitl.app_port)
         thrust = HOVER if fly else 0.0
         last = "ODOMETRY" if odometry_only else "LOCAL_POSITION_NED"
         if odometry_only:

@@ -12,7 +12,7 @@ import sys
 import time
 
 import pytest
-from _sitl_harness import SitlProcess
+from _sitl_harness import run_sitl
 from pymavlink.dialects.v20 import common as mavlink
 
 from quad_offboard.link.signing import (
@@ -167,10 +167,10 @@ def _ack(sock: socket.socket, rx: mavlink.MAVLink, command: int, timeout: float 
 
 @pytest.mark.slow
 def test_the_sitl_requiring_signing_rejects_unsigned_wrong_and_replayed_commands_and_says_why(tmp_path):
-    with SitlProcess("--signing-key", _key_file(tmp_path), "--require-signing", gcs=False) as s:
+    with run_sitl("--signing-key", _key_file(tmp_path), "--require-signing", gcs=False) as s:
         port = int(__import__("re").search(r"offboard=127\.0\.0\.1:(\d+)->", s.ready_line).group(1))
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        sock.bind(("127.0.0.1", s.offboard_remote))  # where the SITL sends
+        sock.bind(("127.0.0.1", s.app_port))  # where the SITL sends
         rx, _ = receiver(require=True)
         try:
             def send(mav, buf, command=mavlink.MAV_CMD_REQUEST_MESSAGE) -> bytes:

@@ -12,7 +12,7 @@ import socket
 import time
 
 import pytest
-from _sitl_harness import Client, SitlProcess, armed, param_int
+from _sitl_harness import Client, armed, param_int, run_sitl
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 M = mavlink
@@ -77,8 +77,8 @@ def bad_setpoints(enc: mavlink.MAVLink) -> list[mavlink.MAVLink_message]:
 @pytest.mark.slow
 def test_sitl_survives_bad_input_and_still_serves_mavsdk():
     rng = random.Random(20260613)
-    with SitlProcess() as sitl:
-        gcs = Client(sitl.gcs_remote)
+    with run_sitl() as sitl:
+        gcs = Client(sitl.gcs_port)
         target = ("127.0.0.1", sitl.ports["offboard"][0])
         enc = mavlink.MAVLink(None, srcSystem=200, srcComponent=190)
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -125,7 +125,7 @@ def test_sitl_survives_bad_input_and_still_serves_mavsdk():
         assert gcs.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 0) == M.MAV_RESULT_ACCEPTED
         gcs.close()
         assert n_flood > 1000
-        asyncio.run(asyncio.wait_for(mavsdk_still_works(sitl.offboard_remote), 30.0))
+        asyncio.run(asyncio.wait_for(mavsdk_still_works(sitl.app_port), 30.0))
         assert sitl.alive()
 
 

@@ -9,7 +9,7 @@ import struct
 import time
 
 import pytest
-from _sitl_harness import Client, SitlProcess, armed, custom_main
+from _sitl_harness import Client, armed, custom_main, run_sitl
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 M = mavlink
@@ -18,21 +18,21 @@ HOLD = (4 << 16) | (3 << 24)
 
 @pytest.fixture(scope="module")
 def sitl():
-    with SitlProcess("--param", "COM_DISARM_PRFLT=-1") as s:
+    with run_sitl("--param", "COM_DISARM_PRFLT=-1") as s:
         yield s
         assert s.alive(), s.log()
 
 
 @pytest.fixture(scope="module")
 def api(sitl):
-    c = Client(sitl.offboard_remote)
+    c = Client(sitl.app_port)
     yield c
     c.close()
 
 
 @pytest.fixture(scope="module")
 def gcs(sitl):
-    c = Client(sitl.gcs_remote)
+    c = Client(sitl.gcs_port)
     yield c
     c.close()
 

@@ -7,7 +7,7 @@ from __future__ import annotations
 import time
 
 import pytest
-from _sitl_harness import Client, SitlProcess, armed, custom_main
+from _sitl_harness import Client, armed, custom_main, run_sitl
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 M = mavlink
@@ -44,9 +44,9 @@ def stream(c: Client, thrust: float, seconds: float | None = None, until=None, t
 
 @pytest.mark.slow
 def test_offboard_loss_fails_safe_to_hold_then_lands_and_disarms():
-    with SitlProcess("--param", "COM_FAIL_ACT_T=0.5", "--param", "MPC_LAND_SPEED=1.5",
+    with run_sitl("--param", "COM_FAIL_ACT_T=0.5", "--param", "MPC_LAND_SPEED=1.5",
                      "--param", "COM_DISARM_LAND=0.5", gcs=False) as sitl:
-        c = Client(sitl.offboard_remote)
+        c = Client(sitl.app_port)
         stream(c, HOVER * 0.5, seconds=0.5)  # a live stream before OFFBOARD, as PX4 wants
         assert c.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED
         assert c.set_mode_px4(6, armed=True) == M.MAV_RESULT_ACCEPTED
@@ -69,9 +69,9 @@ def test_offboard_loss_fails_safe_to_hold_then_lands_and_disarms():
 
 @pytest.mark.slow
 def test_scenario_spawns_in_the_air_and_holds_until_armed_and_offboard():
-    with SitlProcess("--scenario", "hover", gcs=False) as sitl:
+    with run_sitl("--scenario", "hover", gcs=False) as sitl:
         assert "scenario=hover" in sitl.ready_line
-        c = Client(sitl.offboard_remote)
+        c = Client(sitl.app_port)
         a = c.recv("LOCAL_POSITION_NED")
         att = c.recv("ATTITUDE")
         assert (a.x, a.y, a.z) == (0.3, -0.3, -9.7) or abs(a.z + 9.7) < 1e-4  # origin 10 m up + initial_state
@@ -91,9 +91,9 @@ def test_scenario_spawns_in_the_air_and_holds_until_armed_and_offboard():
 
 @pytest.mark.slow
 def test_ardupilot_flavour_guided_nogps_timeout_and_land():
-    with SitlProcess("--flavour", "ardupilot", "--param", "GUID_TIMEOUT=0.5", "--param", "DISARM_DELAY=1",
+    with run_sitl("--flavour", "ardupilot", "--param", "GUID_TIMEOUT=0.5", "--param", "DISARM_DELAY=1",
                      "--param", "LAND_SPEED=150", "--speed", "2", gcs=False) as sitl:
-        c = Client(sitl.offboard_remote)
+        c = Client(sitl.app_port)
         hb = c.wait_heartbeat()
         assert hb.autopilot == M.MAV_AUTOPILOT_ARDUPILOTMEGA and hb.custom_mode == 5  # LOITER
         c.drain()

@@ -7,7 +7,7 @@ from __future__ import annotations
 import time
 
 import pytest
-from _sitl_harness import Client, SitlProcess, armed, custom_main, param_int
+from _sitl_harness import Client, armed, custom_main, param_int, run_sitl
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 M = mavlink
@@ -38,13 +38,13 @@ def setpoint(c: Client, stamp_ms: int, thrust: float = 0.2) -> None:
 
 @pytest.fixture(scope="module")
 def sitl():
-    with SitlProcess("--lockstep", gcs=False) as s:
+    with run_sitl("--lockstep", gcs=False) as s:
         yield s
 
 
 @pytest.fixture(scope="module")
 def client(sitl):
-    c = Client(sitl.offboard_remote)
+    c = Client(sitl.app_port)
     yield c
     c.close()
 

@@ -14,7 +14,7 @@ import time
 from pathlib import Path
 
 import pytest
-from _sitl_harness import SitlProcess, _die_with_parent
+from _sitl_harness import parent_death_signal, run_sitl
 
 #: mavproxy.py of the environment running the tests (the venv's bin/), else from PATH
 MAVPROXY = str(Path(sys.executable).parent / "mavproxy.py")
@@ -27,7 +27,7 @@ class MavProxy:
         self.proc = subprocess.Popen([MAVPROXY, f"--master=udpin:127.0.0.1:{port}", "--no-state",
                                       "--cmd", "set requireexit False"],
                                      stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                                     text=True, cwd=cwd, preexec_fn=_die_with_parent)
+                                     text=True, cwd=cwd, preexec_fn=parent_death_signal)
         self.lines: list[str] = []
         self._lock = threading.Lock()
         threading.Thread(target=self._read, daemon=True).start()
@@ -67,8 +67,8 @@ class MavProxy:
 @pytest.mark.slow
 @pytest.mark.skipif(not Path(MAVPROXY).exists(), reason="mavproxy.py not installed")
 def test_mavproxy_connects_shows_mode_and_arming_arms_and_lists_parameters(tmp_path):
-    with SitlProcess("--param", "COM_DISARM_PRFLT=-1") as sitl:
-        mp = MavProxy(sitl.gcs_remote, tmp_path)
+    with run_sitl("--param", "COM_DISARM_PRFLT=-1") as sitl:
+        mp = MavProxy(sitl.gcs_port, tmp_path)
         try:
             mp.expect(r"Detected vehicle 1:1")
             mp.expect(r"Mode LOITER")  # PX4 AUTO.LOITER (hold) as pymavlink names it

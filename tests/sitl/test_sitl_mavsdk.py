@@ -10,7 +10,7 @@ import asyncio
 import time
 
 import pytest
-from _sitl_harness import Client, SitlProcess, armed, custom_main
+from _sitl_harness import Client, SitlProcess, armed, custom_main, run_sitl
 
 mavsdk = pytest.importorskip("mavsdk.asyncio")
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk  # noqa: E402
@@ -30,13 +30,13 @@ OFFBOARD_MAIN = 6
 
 @pytest.fixture(scope="module")
 def sitl():
-    with SitlProcess() as s:
+    with run_sitl() as s:
         yield s
 
 
 @pytest.fixture(scope="module")
 def observer(sitl):
-    c = Client(sitl.gcs_remote)
+    c = Client(sitl.gcs_port)
     yield c
     c.close()
 
@@ -78,7 +78,7 @@ async def heartbeat(observer: Client, condition, timeout: float = 3.0):
 async def fly(sitl: SitlProcess, observer: Client, kind: str) -> dict:
     config = Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER)
     async with Mavsdk(config) as drone:
-        await drone.add_any_connection(f"udpin://0.0.0.0:{sitl.offboard_remote}")
+        await drone.add_any_connection(f"udpin://0.0.0.0:{sitl.app_port}")
         system = await drone.first_autopilot(timeout_s=10.0)
         assert system is not None, "MAVSDK did not discover the SITL"
         tel, action, off = TelemetryAsync(system), ActionAsync(system), OffboardAsync(system)

@@ -10,7 +10,7 @@ from __future__ import annotations
 import asyncio
 
 import pytest
-from _sitl_harness import SitlProcess
+from _sitl_harness import run_sitl
 
 pytest.importorskip("mavsdk.asyncio")
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk  # noqa: E402
@@ -29,7 +29,7 @@ SPEED = 2.0  # simulated seconds per wall second: the flow's timers are in simul
 
 @pytest.fixture(scope="module")
 def sitl():
-    with SitlProcess("--speed", str(SPEED), gcs=False) as s:
+    with run_sitl("--speed", str(SPEED), gcs=False) as s:
         yield s
 
 
@@ -174,7 +174,7 @@ async def offboard_flows(port: int) -> dict:
 def run_flow(sitl, flow, timeout: float) -> dict:
     """Run a flow; a failure carries the SITL's log tail (its flight recorder is there on a crash)."""
     try:
-        return asyncio.run(asyncio.wait_for(flow(sitl.offboard_remote), timeout))
+        return asyncio.run(asyncio.wait_for(flow(sitl.app_port), timeout))
     except (AssertionError, TimeoutError) as exc:
         pytest.fail(f"{exc}\n--- SITL log tail:\n{sitl.log()[-8000:]}")
 

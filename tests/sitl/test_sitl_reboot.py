@@ -4,7 +4,7 @@ clears a crash (as restarting PX4 SITL does) and is refused while armed; shutdow
 from __future__ import annotations
 
 import pytest
-from _sitl_harness import Client, SitlProcess, armed
+from _sitl_harness import Client, armed, run_sitl
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 M = mavlink
@@ -13,13 +13,13 @@ FORCE = 21196  # ARM_DISARM param2: force
 
 @pytest.fixture
 def sitl():
-    with SitlProcess("--speed", "4", "--param", "COM_DISARM_PRFLT=-1", gcs=False) as s:
+    with run_sitl("--speed", "4", "--param", "COM_DISARM_PRFLT=-1", gcs=False) as s:
         yield s
 
 
 @pytest.mark.slow
 def test_reboot_clears_a_crash_and_is_refused_while_armed(sitl):
-    api = Client(sitl.offboard_remote)
+    api = Client(sitl.app_port)
     try:
         assert api.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED
         assert api.command(M.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN, 1) == M.MAV_RESULT_DENIED
@@ -46,7 +46,7 @@ def test_reboot_clears_a_crash_and_is_refused_while_armed(sitl):
 
 @pytest.mark.slow
 def test_shutdown_ends_the_sitl(sitl):
-    api = Client(sitl.offboard_remote)
+    api = Client(sitl.app_port)
     try:
         assert api.command(M.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN, 7) == M.MAV_RESULT_UNSUPPORTED
         assert api.command(M.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN, 2) == M.MAV_RESULT_ACCEPTED
