@@ -3,7 +3,7 @@
 1. receive path: parse (pymavlink) + counters + session routing + TelemetryState for
    LOCAL_POSITION_NED/ATTITUDE pairs, one frame per datagram, without and with a .tlog;
 2. send path: SET_ATTITUDE_TARGET encode + sendto over a real loopback UDP socket;
-3. TIMESYNC round trip over loopback UDP to the pymavlink test peer (tests/link/link_peer.py) in another
+3. TIMESYNC round trip over loopback UDP to the pymavlink test peer (sitl/link_peer.py) in another
    process (its poll loop sleeps 0.5 ms, so the RTT includes up to that much of the peer's wait).
 
 Writes ``bench/results/bench_link.json``.
@@ -26,9 +26,7 @@ from pathlib import Path
 from pymavlink.dialects.v20 import common as mavlink
 
 from quad_offboard.link import AutopilotSession, MavlinkConnection, TelemetryState
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests" / "link"))
-from link_peer import finish_peer, start_peer  # noqa: E402
+from sitl.link_peer import finish_peer, start_peer
 
 
 def _frames(n_pairs: int) -> list[bytes]:

@@ -1,4 +1,4 @@
-"""Link layer over real datagrams/streams between real processes (tests/link/link_peer.py, pymavlink)."""
+"""Link layer over real datagrams/streams between real processes (sitl/link_peer.py, pymavlink)."""
 
 from __future__ import annotations
 
@@ -12,7 +12,6 @@ import sys
 from pathlib import Path
 
 import pytest
-from link_peer import finish_peer, start_peer
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -24,6 +23,7 @@ from quad_offboard.link import (
     MavlinkConnection,
     parse_url,
 )
+from sitl.link_peer import finish_peer, start_peer
 
 
 def run(coro, timeout: float = 30.0):

@@ -9,11 +9,11 @@ import time
 
 import numpy as np
 import pytest
-from link_peer import STATE, finish_peer, start_peer
 from pymavlink.dialects.v20 import common as mavlink
 
 from quad_offboard.link import AutopilotSession, MavlinkConnection, TelemetryState, quaternion_to_euler
 from quad_offboard.vehicle import euler_rates_to_body_rates
+from sitl.link_peer import STATE, finish_peer, start_peer
 
 S = STATE
 PHI, THETA, PSI = S["roll"], S["pitch"], S["yaw"]

@@ -1,4 +1,5 @@
-"""A small fake autopilot on pymavlink's mavutil, run as a separate process by the link tests.
+"""A small fake autopilot on pymavlink's mavutil, run as a separate process by the link tests and
+``bench/bench_link.py``: the app's link layer checked against an implementation that shares none of its code.
 
 It speaks real MAVLink over a real socket/pty: heartbeats from the autopilot (sysid 1, compid 1,
 PX4 or ArduPilot), distractor heartbeats from a camera (1, 100) and from another vehicle (2, 1),
@@ -7,9 +8,9 @@ delayed TIMESYNC replies, telemetry of a fixed known state, and optional garbage
 after --duration s or at once on MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN with param1 = 2. On exit it
 prints one JSON line summarising what it received from the app.
 
-Usage: python link_peer.py --connect udpout:127.0.0.1:PORT [options]; for listening URLs
+Usage: python -m sitl.link_peer --connect udpout:127.0.0.1:PORT [options]; for listening URLs
 (udpin:127.0.0.1:0, tcpin:127.0.0.1:0) it first prints "PORT <n>". ``--connect fd:N`` uses an
-inherited file descriptor (a pty master). The test-side helpers ``start_peer``/``finish_peer``
+inherited file descriptor (a pty master). The helpers ``start_peer``/``finish_peer``
 spawn it with timeouts.
 """
 
