@@ -4,10 +4,11 @@ One dataclass per kind of offboard (or built-in mode) input. They validate on co
 non-finite or out-of-range value raises :class:`SetpointError` (a ``ValueError``) with a message that
 names the field, so the endpoint can reject and count a bad setpoint and keep flying the last good one.
 
-Normalisation (docs/interfaces.md): actuator controls are ``[M_x / roll_torque_max_nm,
-M_y / pitch_torque_max_nm, M_z / yaw_torque_max_nm, |F_z| / thrust_max_n]`` with torques in [-1, 1] and
-thrust in [0, 1]; the thrust of attitude and rate setpoints uses the same 0..1 scale. Frames: positions
-and velocities are local NED (z down), quaternions rotate body (FRD) to NED, scalar first (w, x, y, z).
+Normalisation (docs/interfaces.md, coded once in :mod:`quad_offboard.interfaces`): actuator
+controls are ``[M_x / roll_torque_max_nm, M_y / pitch_torque_max_nm, M_z / yaw_torque_max_nm,
+|F_z| / thrust_max_n]`` with torques in [-1, 1] and thrust in [0, 1]; the thrust of attitude and rate
+setpoints uses the same 0..1 scale. Frames: positions and velocities are local NED (z down),
+quaternions rotate body (FRD) to NED, scalar first (w, x, y, z).
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from quad_offboard.interfaces import actuator_to_wrench
 from quad_offboard.vehicle.params import VehicleParams
 
 #: Largest body rate a setpoint may ask for (rad/s); beyond this a setpoint is rejected as garbage.
@@ -204,25 +206,3 @@ class IdleSetpoint:
 
 Setpoint = (ActuatorSetpoint | AttitudeSetpoint | AttitudeClimbSetpoint | RatesSetpoint | PositionSetpoint
             | LandSetpoint | IdleSetpoint)
-
-
-def actuator_to_wrench(controls, params: VehicleParams) -> np.ndarray:
-    """Normalised group-0 controls -> u = [F_z, M_x, M_y, M_z] (docs/interfaces.md)."""
-    c = np.asarray(controls, dtype=float)
-    return np.array([
-        -c[3] * params.thrust_max_n,
-        c[0] * params.roll_torque_max_nm,
-        c[1] * params.pitch_torque_max_nm,
-        c[2] * params.yaw_torque_max_nm,
-    ])
-
-
-def wrench_to_actuator(u, params: VehicleParams) -> np.ndarray:
-    """u = [F_z, M_x, M_y, M_z] -> normalised group-0 controls (the inverse of :func:`actuator_to_wrench`)."""
-    u = np.asarray(u, dtype=float)
-    return np.array([
-        u[1] / params.roll_torque_max_nm,
-        u[2] / params.pitch_torque_max_nm,
-        u[3] / params.yaw_torque_max_nm,
-        -u[0] / params.thrust_max_n,
-    ])

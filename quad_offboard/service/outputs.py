@@ -2,7 +2,7 @@
 
 * ``thrust-torque``: SET_ACTUATOR_CONTROL_TARGET group 0, controls[0..3] =
   [M_x / roll_torque_max, M_y / pitch_torque_max, M_z / yaw_torque_max, -F_z / thrust_max]
-  (docs/interfaces.md; the maxima are the :class:`VehicleParams` properties the SITL uses too);
+  (docs/interfaces.md, :mod:`quad_offboard.interfaces`, the copy the SITL uses too);
 * ``rates``: SET_ATTITUDE_TARGET with type_mask ATTITUDE_IGNORE (128): body rates [p, q, r] and
   thrust |F_z| / thrust_max (quadrotor: thrust_body z = -thrust).
 
@@ -18,6 +18,7 @@ from typing import Literal
 
 import numpy as np
 
+from quad_offboard.interfaces import thrust_force, thrust_fraction, wrench_to_actuator
 from quad_offboard.vehicle.params import VehicleParams
 
 OutputKind = Literal["thrust-torque", "rates"]
@@ -83,11 +84,11 @@ def _clip(value: float, lo: float, hi: float) -> tuple[float, bool]:
 def actuator_controls(u: np.ndarray, p: VehicleParams, limits: OutputLimits | None = None) -> Setpoint:
     """u = [F_z, M_x, M_y, M_z] -> SET_ACTUATOR_CONTROL_TARGET group-0 controls (docs/interfaces.md)."""
     limits = limits or OutputLimits()
-    fz, mx, my, mz = _check_finite(u)
-    roll, s0 = _clip(mx / p.roll_torque_max_nm, -1.0, 1.0)
-    pitch, s1 = _clip(my / p.pitch_torque_max_nm, -1.0, 1.0)
-    yaw, s2 = _clip(mz / p.yaw_torque_max_nm, -1.0, 1.0)
-    thrust, s3 = _clip(-fz / p.thrust_max_n, limits.thrust_min, limits.thrust_max)
+    c_roll, c_pitch, c_yaw, c_thrust = wrench_to_actuator(_check_finite(u), p)
+    roll, s0 = _clip(c_roll, -1.0, 1.0)
+    pitch, s1 = _clip(c_pitch, -1.0, 1.0)
+    yaw, s2 = _clip(c_yaw, -1.0, 1.0)
+    thrust, s3 = _clip(c_thrust, limits.thrust_min, limits.thrust_max)
     controls = (roll, pitch, yaw, thrust, 0.0, 0.0, 0.0, 0.0)
     return Setpoint(kind="thrust-torque", normalised=np.array([roll, pitch, yaw, thrust]),
                     saturated=(s3, s0, s1, s2), controls=controls)
@@ -97,7 +98,7 @@ def attitude_rate_target(u: np.ndarray, p: VehicleParams, limits: OutputLimits |
     """u = [F_z, p, q, r] -> SET_ATTITUDE_TARGET body rates + thrust (type_mask 128)."""
     limits = limits or OutputLimits()
     fz, rp, rq, rr = _check_finite(u)
-    thrust, s0 = _clip(abs(fz) / p.thrust_max_n if fz < 0 else 0.0, limits.thrust_min, limits.thrust_max)
+    thrust, s0 = _clip(thrust_fraction(fz, p) if fz < 0 else 0.0, limits.thrust_min, limits.thrust_max)
     s0 = s0 or fz > 0  # a downward F_z cannot be produced by the rotors
     bmax = limits.body_rate_max_rad_s
     rates = []
@@ -126,7 +127,7 @@ def hover_setpoint(kind: OutputKind, p: VehicleParams, throttle: float | None = 
     """The safe setpoint streamed before the controller takes over: level, no rates or torques,
     thrust at the estimated hover throttle (m g / thrust_max) unless *throttle* is given."""
     thr = p.hover_throttle if throttle is None else float(throttle)
-    return make_setpoint(kind, np.array([-thr * p.thrust_max_n, 0.0, 0.0, 0.0]), p, limits)
+    return make_setpoint(kind, np.array([thrust_force(thr, p), 0.0, 0.0, 0.0]), p, limits)
 
 
 def encode_setpoint(mav, sp: Setpoint, target_system: int, target_component: int,

@@ -11,6 +11,7 @@ from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
 from quad_offboard.config import ConfigError
+from quad_offboard.interfaces import actuator_to_wrench, wrench_to_actuator
 from quad_offboard.scenario import TruthSpec
 from quad_offboard.vehicle import inverse_motor_map, load_vehicle, motor_map
 from sitl.flight_control import FlightControlGains, FlightController, gains_from_dict
@@ -23,8 +24,6 @@ from sitl.setpoints import (
     PositionSetpoint,
     RatesSetpoint,
     SetpointError,
-    actuator_to_wrench,
-    wrench_to_actuator,
 )
 from sitl.vehicle import SitlPhysicsConfig, TruthVehicle
 
