@@ -7,6 +7,7 @@ import math
 
 import numpy as np
 import pytest
+from _virtual_time import run_virtual
 from pymavlink.dialects.v20 import common as mavlink
 
 from quad_offboard.service.outputs import (
@@ -145,26 +146,37 @@ def test_bad_safety_config_is_rejected_with_the_key():
 
 
 def test_clock_deadlines_are_absolute_late_ticks_run_and_stalls_skip():
+    """On simulated time (tests/_virtual_time.py): exact deadlines, no wall-clock window."""
     async def run():
+        loop = asyncio.get_running_loop()
         stats = TimingStats()
-        clock = FixedRateClock(0.01, stats, max_lag_s=0.05)
+        clock = FixedRateClock(0.01, stats, max_lag_s=0.05, spin_s=0.0)
         ks = [await clock.tick() for _ in range(5)]
-        await asyncio.sleep(0.025)  # late by 2.5 periods: the missed ticks still run, back to back
+        on_grid = [loop.time() - clock.deadline(k) for k in ks[-1:]]
+        loop.stall(0.025)  # late by 2.5 periods: the missed ticks still run, back to back
         late = [await clock.tick() for _ in range(3)]
+        late_lateness = list(stats.jitter_s[-3:])
         overruns_before = stats.overruns
-        await asyncio.sleep(0.2)  # a stall longer than max_lag_s: skip to the grid
+        loop.stall(0.2)  # a stall longer than max_lag_s: skip to the grid
         k = await clock.tick()
-        end = asyncio.get_running_loop().time()
-        return clock, ks, late, overruns_before, k, end, stats
+        end = loop.time()
+        k_next = await clock.tick()
+        return clock, ks, on_grid, late, late_lateness, overruns_before, k, end, k_next, loop.time(), stats
 
-    clock, ks, late, overruns_before, k, end, stats = asyncio.run(run())
-    assert ks == [0, 1, 2, 3, 4]
+    clock, ks, on_grid, late, late_lateness, overruns_before, k, end, k_next, end_next, stats = run_virtual(run())
+    assert ks == [0, 1, 2, 3, 4] and on_grid == [0.0]
     assert late == [5, 6, 7] and overruns_before == 0
-    assert stats.overruns == k - 8 >= 15  # ticks 8 .. k-1 were skipped, none repeated
-    assert end >= clock.deadline(k)
-    assert end - clock.deadline(k) < 0.01  # back on the grid, not shifted by the stall
+    # tick 5 was due 0.015 s before the loop woke (0.04 + 0.025 = 0.065 against 0.05), 6 at 0.005 s, 7 on time
+    assert late_lateness == pytest.approx([0.015, 0.005, 0.0], abs=1e-12)
+    # woken at 0.27 s: the ticks more than max_lag_s behind (8 .. 25) are skipped, none repeated, and the
+    # first one run is at most a period late; the next is on the original grid, not shifted by the stall
+    assert stats.overruns == k - 8 == 18
+    assert 0.0 <= end - clock.deadline(k) <= clock.period_s + 1e-12
+    assert k_next == k + 1 and end_next == pytest.approx(clock.deadline(k_next), abs=1e-12)
     summary = stats.summary_ms()
-    assert summary["loop_overruns"] == stats.overruns and summary["loop_jitter_p99_ms"] >= 0
+    assert summary["loop_overruns"] == 18
+    assert summary["loop_jitter_p99_ms"] == pytest.approx(np.percentile(np.array(stats.jitter_s) * 1e3, 99))
+    assert summary["loop_jitter_p99_ms"] > 1.0  # the 15 ms late tick shows in the tail
 
 
 def test_clock_spins_only_the_last_stretch_and_keeps_absolute_deadlines():

@@ -98,6 +98,8 @@ def test_sitl_survives_bad_input_and_still_serves_mavsdk():
                     sock.sendto(bytes(m.pack(enc)), target)
                     n_bad_sent += 1
                 time.sleep(0.05)
+            time.sleep(0.2)  # let the SITL read what is queued before counting
+            bad_before_flood = param_int(gcs.param_get("SITL_BAD_FRAMES"))
             # flood: as many heartbeats and random datagrams as we can send for FLOOD_S
             hb = bytes(frames(enc)[0])
             t_end, n_flood = time.monotonic() + FLOOD_S, 0
@@ -114,7 +116,10 @@ def test_sitl_survives_bad_input_and_still_serves_mavsdk():
         rejected = param_int(gcs.param_get("SITL_REJ_CNT"))
         # UDP may drop datagrams when the socket buffer overflows, so count bounds, not an exact figure
         assert 2 * len(bad) <= rejected <= n_bad_sent, (rejected, n_bad_sent)
-        assert param_int(gcs.param_get("SITL_BAD_FRAMES")) >= N_GARBAGE * 0.8
+        assert bad_before_flood >= N_GARBAGE * 0.8
+        bad_after_flood = param_int(gcs.param_get("SITL_BAD_FRAMES"))
+        # the SITL read the flood (its random half shows as bad frames) and still answers
+        assert bad_after_flood > bad_before_flood, (bad_before_flood, bad_after_flood, n_flood)
         gcs.drain()
         gcs.conn.mav.send(gcs.mav.set_attitude_target_encode(0, 1, 1, 7, [1, 0, 0, 0], 0, 0, 0, math.nan))
         text = gcs.recv("STATUSTEXT", timeout=3.0, condition=lambda m: "rejected" in m.text)
@@ -124,7 +129,6 @@ def test_sitl_survives_bad_input_and_still_serves_mavsdk():
         assert gcs.set_mode_px4(6, armed=True) == M.MAV_RESULT_TEMPORARILY_REJECTED
         assert gcs.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 0) == M.MAV_RESULT_ACCEPTED
         gcs.close()
-        assert n_flood > 1000
         asyncio.run(asyncio.wait_for(mavsdk_still_works(sitl.app_port), 30.0))
         assert sitl.alive()
 
