@@ -4,6 +4,7 @@ air and held until offboard engages, and the ArduPilot flavour (GUIDED_NOGPS, GU
 
 from __future__ import annotations
 
+import re
 import time
 
 import pytest
@@ -42,6 +43,18 @@ def stream(c: Client, thrust: float, seconds: float | None = None, until=None, t
             raise AssertionError(f"condition not met within {timeout} s (last {last})")
 
 
+def mode_change_time(sitl, mode: str, after: str, timeout: float = 3.0) -> float:
+    """Simulated time of the SITL's logged change from *after* into *mode* ("mode A -> B at sim t=T s";
+    PX4 names HOLD AUTO.LOITER)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        found = re.findall(rf"mode {re.escape(after)} -> {re.escape(mode)} at sim t=([0-9.]+) s", sitl.log())
+        if found:
+            return float(found[-1])
+        time.sleep(0.02)
+    raise AssertionError(f"no change into {mode} in the SITL log:\n{sitl.log()[-2000:]}")
+
+
 @pytest.mark.slow
 def test_offboard_loss_fails_safe_to_hold_then_lands_and_disarms():
     with run_sitl("--param", "COM_FAIL_ACT_T=0.5", "--param", "MPC_LAND_SPEED=1.5",
@@ -51,12 +64,14 @@ def test_offboard_loss_fails_safe_to_hold_then_lands_and_disarms():
         assert c.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED
         assert c.set_mode_px4(6, armed=True) == M.MAV_RESULT_ACCEPTED
         stream(c, HOVER + 0.1, until=lambda m: m.z < -1.5)
-        stream(c, HOVER, seconds=0.5)
-        t_last = time.monotonic()  # the last setpoint was sent at most 20 ms before this
+        lp = stream(c, HOVER, seconds=0.5)
+        # simulated time, not wall time: the newest telemetry stamp when the last setpoint went out (the
+        # SITL got that setpoint at this time or later) against the SITL's own log of the mode change
+        t_last = lp.time_boot_ms / 1000.0
         hb = c.wait_heartbeat(lambda m: custom_main(m) != 6, timeout=3.0)
-        t_hold = time.monotonic()
+        t_hold = mode_change_time(sitl, "AUTO.LOITER", after="OFFBOARD")
+        assert t_hold - t_last >= 1.0 - 0.01, "must not fail safe before COM_OF_LOSS_T (1 s)"
         assert t_hold - t_last <= 1.0 + 0.2, f"left OFFBOARD {t_hold - t_last:.3f} s after the last setpoint"
-        assert t_hold - t_last >= 0.9, "must not fail safe before COM_OF_LOSS_T"
         assert hb.custom_mode == HOLD and hb.system_status == M.MAV_STATE_CRITICAL and armed(hb)
         assert c.wait_heartbeat(lambda m: m.custom_mode == LAND, timeout=2.0)
         hb = c.wait_heartbeat(lambda m: not armed(m), timeout=15.0)
@@ -96,12 +111,7 @@ def test_ardupilot_flavour_guided_nogps_timeout_and_land():
         c = Client(sitl.app_port)
         hb = c.wait_heartbeat()
         assert hb.autopilot == M.MAV_AUTOPILOT_ARDUPILOTMEGA and hb.custom_mode == 5  # LOITER
-        c.drain()
-        a0, t0 = c.recv("ATTITUDE").time_boot_ms, time.monotonic()
-        time.sleep(1.0)
-        c.drain()
-        a1, t1 = c.recv("ATTITUDE").time_boot_ms, time.monotonic()
-        assert 1.7 < (a1 - a0) / 1000.0 / (t1 - t0) < 2.3  # --speed 2: simulated time runs twice as fast
+        # (how closely --speed 2 keeps twice real time is a figure of bench/bench_sitl.py, not asserted here)
         assert c.command(M.MAV_CMD_DO_SET_MODE, 1, 20) == M.MAV_RESULT_ACCEPTED
         assert c.wait_heartbeat(lambda m: m.custom_mode == 20, timeout=0.5)
         stream(c, HOVER * 0.5, seconds=0.3)

@@ -4,6 +4,8 @@ frozen (but commands answered) while no setpoint arrives, keep-alive re-sends.""
 
 from __future__ import annotations
 
+import re
+import signal
 import time
 
 import pytest
@@ -34,6 +36,19 @@ def tick(c: Client, after_ms: int | None, timeout: float = 3.0) -> tuple[mavlink
 
 def setpoint(c: Client, stamp_ms: int, thrust: float = 0.2) -> None:
     c.mav.set_attitude_target_send(stamp_ms, 1, 1, 0b111, [1.0, 0.0, 0.0, 0.0], 0, 0, 0, thrust)
+
+
+def repeated_bursts(sitl, timeout: float = 5.0) -> int:
+    """The SITL's count of repeated tick bursts, from the status line SIGUSR1 makes it log."""
+    before = sitl.log().count("repeated bursts")
+    sitl.proc.send_signal(signal.SIGUSR1)
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        log = sitl.log()
+        if log.count("repeated bursts") > before:
+            return int(re.findall(r"repeated bursts (\d+)", log)[-1])
+        time.sleep(0.02)
+    raise AssertionError(f"no status line within {timeout} s:\n{sitl.log()[-2000:]}")
 
 
 @pytest.fixture(scope="module")
@@ -109,18 +124,19 @@ def test_time_is_frozen_without_setpoints_but_commands_are_answered(client):
 
 
 @pytest.mark.slow
-def test_a_stale_answer_of_the_controller_repeats_the_tick_burst_at_once(client):
+def test_a_stale_answer_of_the_controller_repeats_the_tick_burst_at_once(client, sitl):
     """A lost tick burst: the client answers the previous tick again and gets burst k again at once,
-    not after the 1 s keep-alive (a lost datagram must not end in a telemetry timeout)."""
+    not after the 1 s keep-alive (a lost datagram must not end in a telemetry timeout). Asserted on
+    the SITL's own count of repeated bursts, not on how soon the burst arrives in wall time."""
     _, _, lp = tick(client, None)
     setpoint(client, lp.time_boot_ms)
     _, _, lp = tick(client, lp.time_boot_ms)  # the client is the controller; now at tick k
+    repeats = repeated_bursts(sitl)
     client.drain()
-    t0 = time.monotonic()
     setpoint(client, lp.time_boot_ms - 4)  # its answer to tick k-1 again: "I never got burst k"
-    _, odo, lp2 = tick(client, lp.time_boot_ms - 1, timeout=0.9)
+    _, odo, lp2 = tick(client, lp.time_boot_ms - 1)
     assert lp2.time_boot_ms == lp.time_boot_ms and odo.time_usec == lp.time_boot_ms * 1000
-    assert time.monotonic() - t0 < 0.5  # the keep-alive would come 1 s after the last setpoint
+    assert repeated_bursts(sitl) == repeats + 1  # sent because of the stale answer, not by the keep-alive
 
 
 @pytest.mark.slow
