@@ -9,6 +9,7 @@ import os
 import termios
 
 import pytest
+from _virtual_time import run_virtual
 from rich.console import Console
 
 from quad_offboard.dashboard import (
@@ -88,15 +89,18 @@ def test_saturation_mark() -> None:
 
 
 def test_live_refreshes_at_least_10_hz() -> None:
+    """The loop builds a new frame every 1/refresh_hz s of loop time, asserted on simulated time
+    (tests/_virtual_time.py): 0.5 s at 20 Hz is exactly 10 frames after the first; rich's own
+    refresh thread (wall clock) then only has to show one of them, which the synchronous first and
+    last refreshes guarantee."""
     out = io.StringIO()
     console = Console(file=out, width=80, height=24, force_terminal=True)
-    calls = 0
+    built: list[float] = []
 
     def snap() -> DashboardSnapshot:
-        nonlocal calls
-        calls += 1
         s = flying()
-        s.t = calls * 0.1
+        built.append(asyncio.get_running_loop().time())
+        s.t = len(built) * 0.1
         return s
 
     async def main() -> Dashboard:
@@ -104,11 +108,13 @@ def test_live_refreshes_at_least_10_hz() -> None:
             await asyncio.sleep(0.5)
         return dash
 
-    dash = asyncio.run(asyncio.wait_for(main(), 10))
-    assert dash.frames >= 8  # 20 Hz for 0.5 s, loaded machine tolerated
-    assert "quad-offboard" in out.getvalue()
+    dash = run_virtual(main())
+    # one at entry, one per period (0, 0.05, ..., 0.5 s: the 0.5 s one runs before the sleep returns)
+    # and one at exit
+    assert built[1:-1] == pytest.approx([0.05 * k for k in range(11)], abs=1e-9)
+    assert dash.frames >= 2 and "quad-offboard" in out.getvalue()
     with pytest.raises(ValueError, match="at least 10"):
-        Dashboard(snap, refresh_hz=5)
+        Dashboard(flying, refresh_hz=5)
 
 
 def test_keys_read_from_a_tty_without_blocking() -> None:

@@ -12,6 +12,8 @@ import pytest
 from _sitl_harness import Client, armed, custom_main, run_sitl
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from quad_offboard.service.sitl_process import diagnostics
+
 M = mavlink
 HOLD = (4 << 16) | (3 << 24)
 
@@ -38,13 +40,24 @@ def gcs(sitl):
 
 
 def count(client: Client, msg_type: str, seconds: float) -> int:
-    """How many *msg_type* arrive in the next *seconds* (after draining what is already queued)."""
+    """How many *msg_type* the SITL sends in the next *seconds* of its simulated time: the ATTITUDE stamps
+    of the same link are the clock, so a loaded machine that runs the SITL late changes nothing."""
     client.drain()
-    n, end = 0, time.monotonic() + seconds
-    while time.monotonic() < end:
-        m = client.conn.recv_match(type=msg_type, blocking=True, timeout=0.05)
-        n += m is not None
-    return n
+    t0, n = None, 0
+    deadline = time.monotonic() + 10 * seconds + 10  # only against a dead SITL
+    while time.monotonic() < deadline:
+        m = client.conn.recv_match(type=list({msg_type, "ATTITUDE"}), blocking=True, timeout=0.2)
+        if m is None:
+            continue
+        if m.get_type() == "ATTITUDE":
+            t = m.time_boot_ms / 1000.0
+            if t0 is None:
+                t0 = t
+            elif t - t0 >= seconds - 1e-9:
+                return n
+        if t0 is not None and m.get_type() == msg_type:
+            n += 1
+    raise AssertionError(f"the SITL's ATTITUDE stamps did not advance {seconds} s\n{diagnostics()}")
 
 
 @pytest.mark.slow
