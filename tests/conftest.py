@@ -3,5 +3,17 @@
 The suite is grouped by area: ``control/`` (design and controllers), ``sim/``, ``sitl/``, ``link/``
 (link layer and the fly service's parts) and ``e2e/`` (whole ``fly`` flights against the SITL).
 This file sits in ``tests/`` without an ``__init__.py``, so pytest puts ``tests/`` on ``sys.path``
-and the helper modules here (``_sitl_harness``) import from every area.
+and the helper modules here (``_sitl_harness``, ``_virtual_time``) import from every area.
 """
+
+from __future__ import annotations
+
+import pytest
+
+from quad_offboard.vehicle.params import VehicleParams, load_vehicle
+
+
+@pytest.fixture(scope="session")
+def params() -> VehicleParams:
+    """The paper's vehicle (config/vehicles/paper.yaml, §4.1): the estimated parameters most tests design for."""
+    return load_vehicle("paper")

@@ -24,14 +24,9 @@ from quad_offboard.design.closed_loop import (
 from quad_offboard.design.matching import decoupled_reference_model, matching_condition
 from quad_offboard.design.plant import LinearPlant, quadrotor_plant, rate_plant
 from quad_offboard.design.report import OperatingPointSpec, design_report, plant_at
-from quad_offboard.vehicle import OperatingPoint, hover_operating_point, load_vehicle
+from quad_offboard.vehicle import OperatingPoint, hover_operating_point
 
 S_POINTS = [0.3, 1j, -1 + 2j, 2.5 - 0.5j, 7j, -0.7]
-
-
-@pytest.fixture(scope="module")
-def params():
-    return load_vehicle("paper")
 
 
 @pytest.fixture(scope="module")

@@ -11,14 +11,8 @@ from quad_offboard.design.closed_loop import closed_loop_plant, gc_deviation
 from quad_offboard.design.interactor import transformed_plant, triangular_interactor
 from quad_offboard.design.plant import LinearPlant
 from quad_offboard.design.report import OperatingPointSpec, design_report, plant_at
-from quad_offboard.vehicle import load_vehicle
 
 S_POINTS = [0.3, 1j, -1 + 2j, 2.5 - 0.5j, 7j]
-
-
-@pytest.fixture(scope="module")
-def params():
-    return load_vehicle("paper")
 
 
 def _check_triangular_design(plant, expected_degrees):

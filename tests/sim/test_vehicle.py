@@ -10,18 +10,12 @@ from quad_offboard.vehicle import (
     inverse_motor_map,
     linearise,
     linearise_rate_plant,
-    load_vehicle,
     motor_map,
     numeric_jacobian,
     rate_plant_dynamics,
     rotation_matrix,
     trim_thrust,
 )
-
-
-@pytest.fixture(scope="module")
-def params():
-    return load_vehicle("paper")
 
 
 def test_paper_parameters(params):
