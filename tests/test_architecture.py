@@ -40,14 +40,15 @@ SITL_MAY_IMPORT = (
 )
 
 #: What those layers may pull in at run time, besides themselves: the package ``__init__`` files
-#: Python runs on the way (``quad_offboard``, ``quad_offboard.control``, ``quad_offboard.link``, all
-#: without imports of their own), a scenario's reference trajectories and the numba switch. Neither
+#: Python runs on the way (``quad_offboard``, ``quad_offboard.control``, ``quad_offboard.link``, which
+#: import only the lazy-export helper), a scenario's reference trajectories and the numba switch. Neither
 #: the design, the adaptive law, the simulator, the app's link nor the fly service.
 SHARED_MAY_REACH = SITL_MAY_IMPORT + (
     "quad_offboard.trajectories",
     "quad_offboard.jit",
 )
 PACKAGE_INITS = ("quad_offboard", "quad_offboard.control", "quad_offboard.link")
+LAZY = "quad_offboard.lazy"
 
 
 def module_name(path: Path) -> str:
@@ -224,10 +225,11 @@ def test_the_shared_layers_pull_in_nothing_else_at_run_time():
     graph = run_time_graph(import_graph())
     start = {t for s, ts in graph.items() if s.startswith("sitl") for t in ts if t.startswith("quad_offboard")}
     reached = {m for m in reached_from(graph, start) if m.startswith("quad_offboard")}
-    wrong = sorted(m for m in reached if not _within(m, SHARED_MAY_REACH) and m not in PACKAGE_INITS)
+    wrong = sorted(m for m in reached if not _within(m, SHARED_MAY_REACH) and m not in PACKAGE_INITS
+                   and m != LAZY)
     assert not wrong, "the SITL loads, through the shared layers: " + ", ".join(wrong)
-    for init in PACKAGE_INITS:  # they stay free of imports, or the SITL would load what they name
-        assert not {t for t in graph[init] if t.startswith("quad_offboard")}, init
+    for init in PACKAGE_INITS:  # they import nothing but the lazy-export helper, or the SITL would load more
+        assert {t for t in graph[init] if t.startswith("quad_offboard")} <= {"quad_offboard", LAZY}, init
 
 
 @pytest.mark.parametrize("layer", ["quad_offboard.vehicle", "quad_offboard.scenario", "quad_offboard.trajectories",

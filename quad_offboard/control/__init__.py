@@ -8,7 +8,7 @@ adaptive law, and the modules ``build_controller`` itself needs can import ``con
 
 from __future__ import annotations
 
-import importlib
+from quad_offboard.lazy import lazy_exports
 
 _EXPORTS = {
     "Controller": "quad_offboard.control.base",
@@ -20,11 +20,4 @@ _EXPORTS = {
 __all__ = ["ControlOutput", "Controller", "ReferenceSample", "build_controller"]
 
 
-def __getattr__(name: str):
-    if name in _EXPORTS:
-        return getattr(importlib.import_module(_EXPORTS[name]), name)
-    raise AttributeError(f"module 'quad_offboard.control' has no attribute {name!r}")
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(__all__))
+__getattr__, __dir__ = lazy_exports(__name__, _EXPORTS)

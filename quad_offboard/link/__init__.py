@@ -6,7 +6,7 @@ only :mod:`quad_offboard.link.signing`, does not load the app's connection and s
 
 from __future__ import annotations
 
-import importlib
+from quad_offboard.lazy import lazy_exports
 
 _EXPORTS = {
     **dict.fromkeys(("LinkStats", "MavlinkConnection", "SourceStats", "Subscription"),
@@ -22,11 +22,4 @@ _EXPORTS = {
 __all__ = sorted(_EXPORTS)
 
 
-def __getattr__(name: str):
-    if name in _EXPORTS:
-        return getattr(importlib.import_module(_EXPORTS[name]), name)
-    raise AttributeError(f"module 'quad_offboard.link' has no attribute {name!r}")
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(__all__))
+__getattr__, __dir__ = lazy_exports(__name__, _EXPORTS)
