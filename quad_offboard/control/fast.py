@@ -15,7 +15,7 @@ object it is built from:
   robust modifications) is written out with explicit loops over preallocated arrays: one compiled call
   per period, no allocation, no BLAS on 4x4 matrices.
 
-It is checked equal to the specification at every tick (``tests/test_fast_controller.py``: every preset,
+It is checked equal to the specification at every tick (``tests/control/test_fast_controller.py``: every preset,
 both plants, every bundled scenario, 1e-9 relative on u). A change of the adaptive law is made in
 :mod:`quad_offboard.control.mrac` first and then here; that test fails until both agree.
 
@@ -38,7 +38,7 @@ import math
 
 import numpy as np
 
-from quad_offboard.control.base import ControlOutput, ReferenceSample
+from quad_offboard.control.base import ControlOutput
 from quad_offboard.control.disturbance import (
     DC_MASS,
     DS_F,
@@ -52,6 +52,7 @@ from quad_offboard.control.disturbance import (
 )
 from quad_offboard.control.mrac import MRACController, heading_frame_state, heading_frame_tilt
 from quad_offboard.jit import JIT_AVAILABLE, njit
+from quad_offboard.trajectories.base import ReferenceSample
 from quad_offboard.vehicle.dynamics import motor_mixer_matrix
 
 #: Diagnostics written by the step, in the order of ``out[5 m:]``.
