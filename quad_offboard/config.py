@@ -218,3 +218,12 @@ def build_dataclass(cls: type[T], data: Mapping[str, Any], where: str = "") -> T
         if isinstance(exc, ConfigError):
             raise
         raise ConfigError(f"{where or cls.__name__}: {exc}") from exc
+
+
+def results_dir() -> Path:
+    """Where the benchmarks write by default: ``bench/results`` of the source checkout the package runs
+    from, or ``bench/results`` under the working directory for an installed package (not site-packages)."""
+    checkout = Path(__file__).resolve().parent.parent
+    if (checkout / "pyproject.toml").is_file() and (checkout / "bench").is_dir():
+        return checkout / "bench" / "results"
+    return Path.cwd() / "bench" / "results"

@@ -42,14 +42,7 @@ from typing import Any
 
 import numpy as np
 
-
-def results_dir() -> Path:
-    """Where the benchmarks write by default: ``bench/results`` of the source checkout the package runs
-    from, or ``bench/results`` under the working directory for an installed package (not site-packages)."""
-    checkout = Path(__file__).resolve().parent.parent
-    if (checkout / "pyproject.toml").is_file() and (checkout / "bench").is_dir():
-        return checkout / "bench" / "results"
-    return Path.cwd() / "bench" / "results"
+from quad_offboard.config import results_dir
 
 
 def _pct(values: list[float], q: float) -> float:

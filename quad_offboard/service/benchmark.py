@@ -43,7 +43,7 @@ from pathlib import Path
 
 import numpy as np
 
-from quad_offboard.perf import results_dir
+from quad_offboard.config import results_dir
 from quad_offboard.service.sitl_process import start_sitl
 
 KEYS = ("loop_jitter_p50_ms", "loop_jitter_p99_ms", "loop_jitter_max_ms", "latency_p50_ms", "latency_p99_ms",
