@@ -87,8 +87,8 @@ def windows(t: np.ndarray, err: np.ndarray, diag: dict[str, np.ndarray]) -> list
     out = []
     for w0 in np.arange(0.0, t[-1] + 1e-9, WINDOW_S):
         m = (t >= w0) & (t < w0 + WINDOW_S)
-        if not m.any():
-            continue
+        if not m.any() or (out and t[m][-1] - t[m][0] < 0.5 * WINDOW_S):
+            continue  # the last sample alone is no window
         out.append({"t0_s": float(w0), "rms_error_m": float(np.sqrt(np.mean(err[m] ** 2))),
                     "max_error_m": float(err[m].max()),
                     **{f"{k}_max": float(np.nanmax(v[m])) for k, v in diag.items()}})
@@ -155,7 +155,7 @@ def plot(runs: list[dict], path: Path) -> None:
 
     fig, axes = plt.subplots(4, 1, figsize=(10, 10), sharex=True)
     keys = [("error_m", "position error (m)"), ("theta_dev_norm", "|Theta - Theta_0| (rel.)"),
-            ("psi_norm", "|Psi|"), ("lambda_norm", "|lambda|")]
+            ("psi_norm", "|Psi| (Frobenius)"), ("lambda_norm", "|lambda|")]
     for run in runs:
         tr = run["trace"]
         t = np.asarray(tr["t"]) / 60.0
