@@ -13,6 +13,8 @@ from quad_offboard import __version__
 from quad_offboard.config import ConfigError
 
 COMMANDS = ("design", "simulate", "fly", "demo", "plot", "report", "bench", "keygen", "impair")
+# campaigns (quad_offboard/campaign): the module of "campaign-report" is commands/campaign_report.py
+COMMANDS += ("campaign", "campaign-report")
 
 
 def build_parser(only: str | None = None) -> argparse.ArgumentParser:
@@ -23,9 +25,9 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name in COMMANDS if only is None else (only,):
         try:
-            mod = importlib.import_module(f"quad_offboard.commands.{name}")
+            mod = importlib.import_module(f"quad_offboard.commands.{name.replace('-', '_')}")
         except ModuleNotFoundError as exc:
-            if exc.name != f"quad_offboard.commands.{name}":
+            if exc.name != f"quad_offboard.commands.{name.replace('-', '_')}":
                 raise
             continue
         p = sub.add_parser(name, help=mod.HELP, description=mod.HELP)

@@ -52,6 +52,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="controller output: thrust+torques, or thrust+body rates behind a PX4-like rate loop")
     p.add_argument("--vehicle", metavar="FILE",
                    help="estimated vehicle parameters (default: the scenario's truth.vehicle)")
+    from quad_offboard.campaign import variation
+
+    variation.add_arguments(p)
 
 
 def build(preset: str, estimated: VehicleParams, scenario: Scenario, plant: str, rate_hz: float):
@@ -130,6 +133,9 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(f"--physics-hz ({args.physics_hz:g}) must be an integer multiple "
                           f"of --rate ({args.rate:g})")
     scenario = load_scenario(args.scenario)
+    from quad_offboard.campaign.variation import from_args
+
+    scenario = from_args(args).apply(scenario)  # no option given: the scenario itself
     estimated = load_vehicle(args.vehicle or scenario.truth.vehicle)
     cfg = SimConfig(physics_hz=args.physics_hz, duration_s=args.duration)
     console = Console(stderr=args.json == "-")
