@@ -103,39 +103,42 @@ class Variation:
         return dataclasses.replace(scenario, truth=truth, events=events, initial_state=self.initial_state(scenario))
 
     def cli_args(self) -> list[str]:
-        """The ``simulate`` options that give this variation (see :func:`add_arguments`)."""
+        """The ``simulate`` options that give this variation (see :func:`add_arguments`), each as one
+        ``--option=value`` word (a value may start with a minus sign)."""
         out: list[str] = []
 
-        def vec(v) -> str:
-            return ",".join(repr(float(x)) for x in v)
+        def opt(flag: str, v) -> None:
+            text = ",".join(repr(float(x)) for x in v) if isinstance(v, tuple) else repr(v)
+            out.append(f"{flag}={text}")
 
         for name, flag in (("mass_scale", "--mass-scale"), ("inertia_scale", "--inertia-scale"),
                            ("motor_tau_s", "--motor-tau"), ("delay_s", "--delay")):
             v = getattr(self, name)
             if v is not None:
-                out += [flag, repr(float(v))]
+                opt(flag, float(v))
         if self.wind is not None:
             w = self.wind
-            out += ["--wind", vec(w.mean_ned_m_s)]
+            opt("--wind", w.mean_ned_m_s)
             if w.gusty:
-                out += ["--gusts", vec(w.gust_intensity_m_s), "--gust-length", vec(w.gust_length_scale_m)]
+                opt("--gusts", w.gust_intensity_m_s)
+                opt("--gust-length", w.gust_length_scale_m)
         if self.drag is not None:
-            out += ["--drag", vec(self.drag.linear_n_s_m)]
+            opt("--drag", self.drag.linear_n_s_m)
             if any(self.drag.quadratic_n_s2_m2):
-                out += ["--drag-quadratic", vec(self.drag.quadratic_n_s2_m2)]
+                opt("--drag-quadratic", self.drag.quadratic_n_s2_m2)
             if any(self.drag.angular_nm_s_rad):
-                out += ["--drag-angular", vec(self.drag.angular_nm_s_rad)]
+                opt("--drag-angular", self.drag.angular_nm_s_rad)
         if self.noise is not None:
             n = self.noise
-            out += ["--noise", vec((n.position_m, n.velocity_m_s, n.attitude_rad, n.gyro_rad_s))]
+            opt("--noise", (n.position_m, n.velocity_m_s, n.attitude_rad, n.gyro_rad_s))
         if self.rotor_efficiency is not None:
-            out += ["--rotor-efficiency", vec(self.rotor_efficiency)]
+            opt("--rotor-efficiency", self.rotor_efficiency)
             if self.efficiency_from_s:
-                out += ["--efficiency-from", repr(float(self.efficiency_from_s))]
+                opt("--efficiency-from", float(self.efficiency_from_s))
         if self.initial_offset_m is not None:
-            out += ["--initial-offset", vec(self.initial_offset_m)]
+            opt("--initial-offset", self.initial_offset_m)
         if self.seed is not None:
-            out += ["--seed", str(int(self.seed))]
+            opt("--seed", int(self.seed))
         return out
 
     @property
