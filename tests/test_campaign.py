@@ -283,10 +283,21 @@ def test_dask_cluster_worker_killed_mid_campaign_then_resume(tmp_path):
         while len(list((out / "parts").glob("*.parquet"))) < 2 and camp.poll() is None:
             assert time.monotonic() < deadline, "no part written"
             time.sleep(0.05)
-        before = len(list((out / "parts").glob("*.parquet")))
-        workers[0].send_signal(signal.SIGKILL)
+        # kill worker 0 while it holds a task (asked of the scheduler): that task must be flown elsewhere
+        from dask.distributed import Client
+
+        with Client(address, timeout="20s") as client:
+            addr = next(a for a, pid in client.run(os.getpid).items() if pid == workers[0].pid)
+            lost: list[str] = []
+            while not lost:
+                assert time.monotonic() < deadline and camp.poll() is None, "worker 0 never held a task"
+                lost = list(client.processing().get(addr, ()))
+                if not lost:
+                    time.sleep(0.01)
+            workers[0].send_signal(signal.SIGKILL)
         workers[0].wait(10)
         t_kill = time.time()
+        before = len(list((out / "parts").glob("*.parquet")))
         text = camp.communicate(timeout=300)[0]
         assert camp.returncode == 0, text
         spec = load_campaign(src)
@@ -301,6 +312,9 @@ def test_dask_cluster_worker_killed_mid_campaign_then_resume(tmp_path):
         # after the kill only the surviving worker wrote results, and it wrote the rest
         after = [e for e in first if e["t"] > t_kill]
         assert after and {e["pid"] for e in after} == {workers[1].pid}
+        by_task = {e["task"]: e for e in first}
+        for key in lost:  # what the killed worker was flying was flown again by the other, once
+            assert by_task[int(key.rsplit("-", 1)[1])]["pid"] == workers[1].pid
 
         # resume: nothing finished is flown again
         mtimes = {p.name: p.stat().st_mtime_ns for p in (out / "parts").glob("*.parquet")}
