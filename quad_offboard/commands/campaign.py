@@ -24,8 +24,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from rich.console import Console
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, \
-        TimeRemainingColumn
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
 
     from quad_offboard.campaign.run import Outcome, run_campaign
     from quad_offboard.campaign.spec import load_campaign
@@ -45,7 +51,11 @@ def run(args: argparse.Namespace) -> int:
         tid = bar.add_task(spec.name, total=spec.n_runs, failed=0, errors=0)
 
         def progress(o: Outcome, in_flight: int) -> None:
-            bar.update(tid, completed=o.runs_skipped + o.runs_computed, failed=o.runs_failed, errors=o.task_errors)
+            # the bar counts the runs of this invocation, so the ETA is not fooled by results already on disk
+            if o.runs_skipped and o.runs_computed == 0:
+                bar.update(tid, total=o.runs_total - o.runs_skipped,
+                           description=f"{spec.name} ({o.runs_skipped} done before)")
+            bar.update(tid, completed=o.runs_computed, failed=o.runs_failed, errors=o.task_errors)
 
         outcome = run_campaign(args.file, out, workers=args.workers, scheduler=args.scheduler, resume=args.resume,
                                progress=progress)
