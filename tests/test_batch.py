@@ -95,9 +95,34 @@ def test_recorded_batch_gives_flight_records():
         assert r.record.meta["controller"] == r.job.preset
 
 
+@pytest.mark.parametrize("scenario", ["circle", "figure8-gusts", "circle-noise-delay", "box-heading"])
+def test_the_pid_baseline_in_a_batch_equals_its_python_loop(scenario):
+    """The compiled twin of the pid cascade (control/fast_pid.py) flies what PIDController flies in
+    simulate's Python loop: every tick's input to 1e-9 (dot products may round differently), and the
+    metrics; with a mass draw and a weak rotor too."""
+    sc = load_scenario(scenario)
+    results, _ = run_batch([BatchJob(scenario, "pid")], duration_s=8.0, record=True)
+    rec = results[0].record
+    ref = python_loop(scenario, "pid", 8.0)
+    np.testing.assert_allclose(rec.u, ref.u, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(rec.x, ref.x, rtol=1e-9, atol=1e-12)
+    m = compute_metrics(ref)
+    assert results[0].rms_error_last4s_m == pytest.approx(m["rms_error_last4s_m"], rel=1e-9)
+    import dataclasses
+
+    from quad_offboard.scenario import Event
+
+    heavy = dataclasses.replace(sc, truth=dataclasses.replace(sc.truth, mass_scale=1.4),
+                                events=(*sc.events, Event(kind="motor_efficiency", t_s=2.0, value=(2, 0.8))))
+    got, _ = run_batch([BatchJob(scenario, "pid", Draw(mass_scale=1.4, rotor_efficiency=(1.0, 0.8, 1.0, 1.0),
+                                                        efficiency_from_s=2.0))], duration_s=8.0)
+    ctrl = build_controller("pid", EST, heading_rad=math.radians(sc.heading_deg))
+    want = compute_metrics(simulate(heavy, ctrl, config=SimConfig(duration_s=8.0)))
+    assert got[0].rms_error_last4s_m == pytest.approx(want["rms_error_last4s_m"], rel=1e-9)
+    assert got[0].max_error_m == pytest.approx(want["max_error_m"], rel=1e-9)
+
+
 def test_clear_errors():
-    with pytest.raises(ValueError, match="MRAC presets"):
-        run_batch([BatchJob("circle", "pid")], duration_s=1.0)
     with pytest.raises(ValueError, match="integer multiple"):
         run_batch([BatchJob("circle")], physics_hz=900.0, duration_s=1.0)
     with pytest.raises(ValueError, match="mass_scale"):

@@ -54,6 +54,8 @@ def spec_of(**changes):
     ({"maps": [{"x": "mass_scale", "y": "inertia"}]}, "not an axis"),
     ({"environment": {"weak_rotr": 2}}, "did you mean 'weak_rotor'"),
     ({"batch_size": 0}, "batch_size"),
+    ({"metrics": ["max_error_m", "diverged"]}, "keep rms_error_last4s_m"),
+    ({"success": {"rms_error_max_m": 0.0}}, "must be positive"),
 ])
 def test_schema_errors_say_what_to_change(changes, message):
     with pytest.raises(ConfigError, match=message):
@@ -141,13 +143,13 @@ def test_a_point_becomes_the_variation_it_names():
     assert var.noise.position_m == pytest.approx(0.001) and var.initial_offset_m == (0.5, 0.5, 0.5)
 
 
-def test_plan_numbers_every_run_once_and_keeps_pid_on_its_own_path():
+def test_plan_numbers_every_run_once_with_every_preset_in_each_task():
     s = spec_of(presets=["recommended", "pid", "fixed"], axes={"mass_scale": {"linspace": [0.5, 2.0, 5]}},
                 batch_size=2)
     tasks = plan(s)
     ids = [r.run_id for t in tasks for runs in t.runs for r in runs]
     assert sorted(ids) == list(range(s.n_runs))
-    assert {t.presets for t in tasks} == {("recommended", "fixed"), ("pid",)}
+    assert {t.presets for t in tasks} == {("recommended", "pid", "fixed")} and len(tasks) == 3
     assert all(len(runs) <= 2 for t in tasks for runs in t.runs)
     assert plan(s) == tasks  # deterministic
 
@@ -170,8 +172,9 @@ def test_replay_options_round_trip_through_simulate():
 
 @pytest.mark.skipif(not JIT_AVAILABLE, reason="the batch runner needs numba")
 def test_a_campaign_run_equals_the_same_run_in_simulate(tmp_path, capsys):
-    """Rows of campaign tasks (batch path for the MRAC presets, simulate's loop for pid) against their
-    replay command run through the CLI: every metric to 1e-9, with every kind of axis varied."""
+    """Rows of campaign tasks (the batch runner: compiled MRAC and pid steps) against their replay
+    command run through the CLI (simulate: the pid in its Python loop): every metric to 1e-9, with every
+    kind of axis varied."""
     s = spec_of(presets=["recommended", "fixed", "pid"], duration_s=5.0, samples=2, seed=5,
                 environment={"drag": {"linear_n_s_m": [0.2, 0.2, 0.3]}, "efficiency_from_s": 1.0},
                 axes={"mass_scale": {"uniform": [0.9, 1.3]}, "inertia_scale": {"uniform": [0.9, 1.3]},
@@ -217,6 +220,18 @@ def test_an_output_directory_belongs_to_one_campaign(tmp_path):
         prepare_out(other, src, out, resume=True)
     with pytest.raises(ConfigError, match="no results"):
         read_results(tmp_path)
+
+
+def test_success_is_a_judgement_outside_the_digest():
+    from quad_offboard.campaign.spec import Success
+
+    strict = Success(rms_error_max_m=0.01, altitude_rms_max_m=0.02)
+    assert strict.judge(False, 0.005, 0.01) and not strict.judge(False, 0.005, 0.03)
+    assert not strict.judge(True, 0.001, 0.001) and not strict.judge(False, None, 0.0)
+    assert Success().judge(False, 0.04, None)
+    # thresholds change no run: the same digest (resume accepts it), other runs do change it
+    assert spec_of(success={"rms_error_max_m": 0.01}).digest() == spec_of().digest()
+    assert spec_of(duration_s=5.0).digest() != spec_of().digest()
 
 
 def test_map_cells_and_worst_runs():
@@ -272,9 +287,10 @@ def test_dask_cluster_worker_killed_mid_campaign_then_resume(tmp_path):
                                 stderr=subprocess.DEVNULL) for _ in range(2)]
     procs += workers
     src = tmp_path / "small.yaml"
-    # pid tasks (simulate's loop, ~0.1 s a run): slow enough that tasks are in flight when the kill comes
-    src.write_text("scenarios: [circle]\npresets: [pid, recommended]\nduration_s: 6.0\nbatch_size: 3\n"
-                   "axes: {mass_scale: {linspace: [0.8, 1.6, 6]}, inertia_scale: {values: [0.9, 1.3]}}\n")
+    # gusty figure-8 tasks (a Dryden stream per point, ~0.2 s each): tasks in flight when the kill comes
+    src.write_text("scenarios: [figure8]\npresets: [pid, recommended]\nduration_s: 8.0\nbatch_size: 4\n"
+                   "samples: 6\nenvironment: {drag: {linear_n_s_m: [0.2, 0.2, 0.3]}}\n"
+                   "axes: {mass_scale: {values: [0.9, 1.3]}, gust_m_s: {uniform: [0.5, 1.5]}}\n")
     out = tmp_path / "out"
     cmd = [sys.executable, "-m", "quad_offboard", "campaign", str(src), "--scheduler", address, "--out", str(out)]
     try:
@@ -342,8 +358,8 @@ def test_dask_cluster_worker_killed_mid_campaign_then_resume(tmp_path):
         rep = subprocess.run([sys.executable, "-m", "quad_offboard", "campaign-report", str(out)], env=env,
                              capture_output=True, text=True, timeout=120)
         assert rep.returncode == 0, rep.stderr
-        assert (out / "report" / "small-circle-mass_scale-inertia_scale.png").stat().st_size > 10_000
-        assert "quad-offboard simulate circle --controller pid" in (out / "report" / "small.md").read_text()
+        assert (out / "report" / "small-figure8-mass_scale-gust_m_s.png").stat().st_size > 10_000
+        assert "quad-offboard simulate figure8 --controller pid" in (out / "report" / "small.md").read_text()
     finally:
         for p in procs:
             if p.poll() is None:

@@ -22,7 +22,7 @@ axes:
   inertia_scale: {uniform: [0.9, 1.3]}
   offset_north_m: {normal: [0.0, 0.1]}
   offset_east_m: {normal: [0.0, 0.1]}
-success: {rms_error_max_m: 0.05}
+success: {rms_error_max_m: 0.05, altitude_rms_max_m: 0.05}
 maps:
   - {x: wind_speed_m_s, y: rotor_efficiency, bins: 8}
   - {x: gust_m_s, y: rotor_efficiency, bins: 8}

@@ -7,7 +7,7 @@ presets: [recommended, fixed, pid, paper]
 axes:
   mass_scale: {linspace: [0.5, 2.0, 41]}
   inertia_scale: {linspace: [0.5, 2.0, 41]}
-success: {rms_error_max_m: 0.05}
+success: {rms_error_max_m: 0.05, altitude_rms_max_m: 0.05}
 maps:
   - {x: mass_scale, y: inertia_scale}
 batch_size: 64

@@ -50,9 +50,10 @@ def _edges(values: np.ndarray, grid: bool, bins: int) -> np.ndarray:
 
 
 def cell_grid(x: np.ndarray, y: np.ndarray, success: np.ndarray, rms: np.ndarray, x_grid: bool, y_grid: bool,
-              bins: int = 10) -> Cells:
-    """The cells of one map for one preset (*rms* is inf for a diverged run, NaN never)."""
-    xe, ye = _edges(x, x_grid, bins), _edges(y, y_grid, bins)
+              bins: int = 10, edges: tuple[np.ndarray, np.ndarray] | None = None) -> Cells:
+    """The cells of one map for one preset (*rms* is inf for a diverged run, NaN never); *edges* (x, y)
+    given, else from the values."""
+    xe, ye = edges if edges is not None else (_edges(x, x_grid, bins), _edges(y, y_grid, bins))
     ix = np.clip(np.searchsorted(xe, x, side="right") - 1, 0, xe.size - 2)
     iy = np.clip(np.searchsorted(ye, y, side="right") - 1, 0, ye.size - 2)
     shape = (ye.size - 1, xe.size - 1)
@@ -85,6 +86,12 @@ def _rms_or_inf(cols: dict[str, np.ndarray]) -> np.ndarray:
     rms = np.array([math.inf if (d or r is None) else float(r)
                     for r, d in zip(cols["rms_error_last4s_m"], cols["diverged"])])
     return rms
+
+
+def judge(spec: CampaignSpec, cols: dict[str, np.ndarray]) -> np.ndarray:
+    """Success of every run by the campaign file's thresholds (as they are now)."""
+    return np.array([spec.success.judge(bool(d), r, a) for d, r, a in
+                     zip(cols["diverged"], cols["rms_error_last4s_m"], cols["altitude_rms_last4s_m"])], dtype=object)
 
 
 def summary_rows(cols: dict[str, np.ndarray]) -> list[dict[str, Any]]:
@@ -133,9 +140,8 @@ def summary_markdown(spec: CampaignSpec, cols: dict[str, np.ndarray], figures: l
     lines = [f"# Campaign `{spec.name}`", ""]
     if spec.description:
         lines += [spec.description, ""]
-    lines += [f"{len(cols['run_id'])} runs of {spec.n_runs}; success = no divergence and RMS horizontal error over "
-              f"the last 4 s at most {spec.success.rms_error_max_m * 1e3:g} mm. RMS figures over the runs that "
-              "did not diverge.", "",
+    lines += [f"{len(cols['run_id'])} runs of {spec.n_runs}; success = {spec.success.describe()}. RMS figures "
+              "over the runs that did not diverge.", "",
               "| scenario | preset | runs | success | diverged | RMS median (mm) | RMS p95 (mm) | RMS max (mm) |",
               "|---|---|---|---|---|---|---|---|"]
     for r in summary_rows(cols):
@@ -175,12 +181,15 @@ def draw_map(spec: CampaignSpec, cols: dict[str, np.ndarray], scenario: str, m: 
     cmap_ok = matplotlib.colormaps["RdYlGn"].copy()
     cmap_ok.set_bad("lightgrey")
     im_ok = im_rms = None
+    here = cols["scenario"] == scenario  # the same cells for every preset
+    edges = (_edges(cols[m.x][here].astype(float), not spec.axes[m.x].random, m.bins),
+             _edges(cols[m.y][here].astype(float), not spec.axes[m.y].random, m.bins))
     for j, p in enumerate(presets):
         sel = (cols["scenario"] == scenario) & (cols["preset"] == p)
         if not sel.any():
             continue
         c = cell_grid(cols[m.x][sel].astype(float), cols[m.y][sel].astype(float), cols["success"][sel].astype(bool),
-                      rms_all[sel], not spec.axes[m.x].random, not spec.axes[m.y].random, m.bins)
+                      rms_all[sel], not spec.axes[m.x].random, not spec.axes[m.y].random, m.bins, edges)
         rms = np.where(np.isinf(c.rms_median), RMS_VMAX_M * 10, np.clip(c.rms_median, RMS_VMIN_M, None))
         im_ok = axs[0, j].pcolormesh(c.x_edges, c.y_edges, c.success, cmap=cmap_ok, vmin=0, vmax=1)
         im_rms = axs[1, j].pcolormesh(c.x_edges, c.y_edges, rms, cmap=cmap_rms,
@@ -197,8 +206,7 @@ def draw_map(spec: CampaignSpec, cols: dict[str, np.ndarray], scenario: str, m: 
         cb = fig.colorbar(im_rms, ax=axs[1, :], label="RMS error, last 4 s (m); black: diverged", extend="max",
                           shrink=0.9)
         cb.ax.axhline(spec.success.rms_error_max_m, color="red", lw=1.5)
-    fig.suptitle(f"{spec.name}: {scenario}, success = no divergence and RMS <= "
-                 f"{spec.success.rms_error_max_m * 1e3:g} mm", fontsize=11)
+    fig.suptitle(f"{spec.name}: {scenario}; success = {spec.success.describe()}", fontsize=10)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -222,6 +230,7 @@ def write_report(directory: str | Path, out: str | Path | None = None, per_prese
     spec = load_copy(directory)
     out = Path(out) if out is not None else directory / "report"
     cols = _columns(read_results(directory))
+    cols["success"] = judge(spec, cols)
     figures = []
     for sc in dict.fromkeys(cols["scenario"]):
         for m in default_maps(spec):

@@ -9,12 +9,13 @@ and a part is written atomically by one call; any number of parts read back as o
 ``pyarrow.dataset``. A CSV would need its types guessed back and quoting for the replay commands.
 
 Tasks. The runs of a campaign are numbered (``run_id``) in the order scenario, preset, point. A task is
-up to ``batch_size`` points of one scenario flown with every MRAC preset in one call of the batch
-runner (:func:`quad_offboard.sim.batch.run_batch`: many vehicles per compiled call, the gust streams of
-a point drawn once for all presets), or with one preset the batch runner does not fly (``pid``: a
-cascade with no compiled closed loop) through ``simulate``'s loop, run after run. One level of
-parallelism: a worker per core, each task single-threaded (``NUMBA_NUM_THREADS=1`` in the workers, and
-``numba.set_num_threads(1)`` in the task for workers started elsewhere).
+up to ``batch_size`` points of one scenario flown with every preset in one call of the batch runner
+(:func:`quad_offboard.sim.batch.run_batch`: many vehicles per compiled call, the MRAC presets through
+:func:`~quad_offboard.control.fast.mrac_step`, ``pid`` through its compiled twin
+:func:`~quad_offboard.control.fast_pid.pid_step`; the gust and noise streams of a point drawn once for
+all presets). The thrust-torque plant only (the batch runner's). One level of parallelism: a worker per
+core, each task single-threaded (``NUMBA_NUM_THREADS=1`` in the workers, and ``numba.set_num_threads(1)``
+in the task for workers started elsewhere).
 
 Checkpoints. The client writes the rows of each finished task to ``parts/task-NNNNN.parquet`` (a
 temporary file renamed into place: a part is whole or absent) and appends a line to ``campaign.log``.
@@ -28,7 +29,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import math
 import os
 import shlex
 import socket
@@ -40,7 +40,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from quad_offboard.campaign.spec import SIMULATE_PATH_TYPES, CampaignSpec, load_campaign
+from quad_offboard.campaign.spec import CampaignSpec, Success, load_campaign
 from quad_offboard.campaign.variation import Variation
 from quad_offboard.config import ConfigError
 
@@ -62,7 +62,7 @@ class Run:
 
 @dataclass(frozen=True)
 class Task:
-    """Points of one scenario flown with one or more presets (a batch), the unit of retry and of a part."""
+    """Points of one scenario flown with every preset (one batch), the unit of retry and of a part."""
 
     index: int
     scenario: str
@@ -71,25 +71,17 @@ class Task:
     runs: tuple[tuple[Run, ...], ...]
     duration_s: float | None
     metrics: tuple[str, ...]
-    rms_error_max_m: float
+    success: Success
 
     @property
     def n_runs(self) -> int:
         return sum(len(r) for r in self.runs)
 
 
-def preset_kind(preset: str) -> str:
-    """``mrac`` or ``pid``: which path flies a preset."""
-    from quad_offboard.control.factory import load_preset
-
-    return load_preset(preset)[1]["type"]
-
-
 def plan(spec: CampaignSpec) -> list[Task]:
     """Every task of the campaign, deterministically (the same file gives the same tasks and run ids)."""
     values, seeds = spec.points()
     n_points = spec.n_points
-    kinds = {p: preset_kind(p) for p in spec.presets}
     variations = []
     point_values = []
     for i in range(n_points):
@@ -104,18 +96,12 @@ def plan(spec: CampaignSpec) -> list[Task]:
             rid += n_points
     tasks: list[Task] = []
     for s in spec.scenarios:
-        groups = [tuple(p for p in spec.presets if kinds[p] not in SIMULATE_PATH_TYPES)]
-        groups += [(p,) for p in spec.presets if kinds[p] in SIMULATE_PATH_TYPES]
-        for group in groups:
-            if not group:
-                continue
-            for a in range(0, n_points, spec.batch_size):
-                pts = range(a, min(n_points, a + spec.batch_size))
-                runs = tuple(tuple(Run(run_base[(s, p)] + i, i, point_values[i], variations[i]) for i in pts)
-                             for p in group)
-                tasks.append(Task(index=len(tasks), scenario=s, presets=group, runs=runs,
-                                  duration_s=spec.duration_s, metrics=tuple(spec.metrics),
-                                  rms_error_max_m=spec.success.rms_error_max_m))
+        for a in range(0, n_points, spec.batch_size):
+            pts = range(a, min(n_points, a + spec.batch_size))
+            runs = tuple(tuple(Run(run_base[(s, p)] + i, i, point_values[i], variations[i]) for i in pts)
+                         for p in spec.presets)
+            tasks.append(Task(index=len(tasks), scenario=s, presets=tuple(spec.presets), runs=runs,
+                              duration_s=spec.duration_s, metrics=tuple(spec.metrics), success=spec.success))
     return tasks
 
 
@@ -140,25 +126,6 @@ def _single_thread() -> None:
         pass
 
 
-def _simulate_metrics(scenario, preset: str, variation: Variation, duration_s: float | None) -> dict[str, Any]:
-    """One run on ``simulate``'s path: the variation applied to the scenario, as the replay does."""
-    from quad_offboard.commands.simulate import fly
-    from quad_offboard.metrics import compute_metrics
-    from quad_offboard.sim.closed_loop import SimConfig
-    from quad_offboard.vehicle.params import load_vehicle
-
-    sc = variation.apply(scenario)
-    rec = fly(sc, preset, load_vehicle(sc.truth.vehicle), "thrust-torque", 250.0, SimConfig(duration_s=duration_s))
-    m = compute_metrics(rec)
-    duration = float(duration_s if duration_s is not None else sc.duration_s)
-    complete = len(rec) == int(math.floor(duration * 250.0 + 1e-9)) + 1
-    # the batch runner's convention: no RMS of a flight that stopped (non-finite state) before the end
-    return {"rms_error_last4s_m": m["rms_error_last4s_m"] if complete else None,
-            "altitude_rms_last4s_m": m["altitude_rms_last4s_m"] if complete else None,
-            "max_error_m": m["max_error_m"], "diverged": bool(m["diverged"]),
-            "divergence": m.get("divergence"), "diverged_at_s": m.get("diverged_at_s")}
-
-
 def fly_task(task: Task) -> dict[str, Any]:
     """Fly one task (on a worker) and return its rows, column-wise, with where and how long."""
     _single_thread()
@@ -166,27 +133,21 @@ def fly_task(task: Task) -> dict[str, Any]:
 
     t0 = time.perf_counter()
     scenario = load_scenario(task.scenario)
-    metrics: list[dict[str, Any]] = []
-    if preset_kind(task.presets[0]) in SIMULATE_PATH_TYPES:
-        for run in task.runs[0]:
-            metrics.append(_simulate_metrics(scenario, task.presets[0], run.variation, task.duration_s))
-    else:
-        from quad_offboard.sim.batch import BatchJob, run_batch
+    from quad_offboard.sim.batch import BatchJob, run_batch
 
-        trajectory = scenario.trajectory()  # one reference table for the whole batch
-        starts = {}
-        jobs = []
-        for preset, runs in zip(task.presets, task.runs):
-            for run in runs:
-                init = run.variation.initial_state(scenario)
-                if init not in starts:
-                    starts[init] = dataclasses.replace(scenario, initial_state=init)
-                jobs.append(BatchJob(scenario=starts[init], preset=preset, draw=run.variation.draw(),
-                                     trajectory=trajectory))
-        results, _ = run_batch(jobs, duration_s=task.duration_s)
-        for r in results:
-            metrics.append({k: getattr(r, k) for k in ("rms_error_last4s_m", "altitude_rms_last4s_m", "max_error_m",
-                                                       "diverged", "divergence", "diverged_at_s")})
+    trajectory = scenario.trajectory()  # one reference table for the whole batch
+    starts = {}
+    jobs = []
+    for preset, runs in zip(task.presets, task.runs):
+        for run in runs:
+            init = run.variation.initial_state(scenario)
+            if init not in starts:
+                starts[init] = dataclasses.replace(scenario, initial_state=init)
+            jobs.append(BatchJob(scenario=starts[init], preset=preset, draw=run.variation.draw(),
+                                 trajectory=trajectory))
+    results, _ = run_batch(jobs, duration_s=task.duration_s)
+    metrics = [{k: getattr(r, k) for k in ("rms_error_last4s_m", "altitude_rms_last4s_m", "max_error_m", "diverged",
+                                            "divergence", "diverged_at_s")} for r in results]
     wall = time.perf_counter() - t0
     rows: dict[str, list] = {k: [] for k in ("run_id", "task", "scenario", "preset", "point")}
     axis_names = list(task.runs[0][0].values)
@@ -207,8 +168,8 @@ def fly_task(task: Task) -> dict[str, Any]:
             rows["seed"].append(run.variation.seed)
             for k in task.metrics:
                 rows[k].append(m[k])
-            rms = m["rms_error_last4s_m"]
-            rows["success"].append(bool(not m["diverged"] and rms is not None and rms <= task.rms_error_max_m))
+            rows["success"].append(task.success.judge(m["diverged"], m["rms_error_last4s_m"],
+                                                      m["altitude_rms_last4s_m"]))
             rows["replay"].append(replay_command(task.scenario, preset, run.variation, task.duration_s))
     return {"rows": rows, "wall_s": wall, "host": socket.gethostname(), "pid": os.getpid()}
 

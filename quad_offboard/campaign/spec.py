@@ -46,8 +46,6 @@ AXES = ("mass_scale", "inertia_scale", "wind_speed_m_s", "wind_direction_deg", "
         "noise_scale", "delay_s", "motor_tau_s", "offset_north_m", "offset_east_m", "offset_down_m")
 #: the figures a run keeps (those of the batch runner: path metrics without storing traces)
 METRICS = ("rms_error_last4s_m", "altitude_rms_last4s_m", "max_error_m", "diverged", "divergence", "diverged_at_s")
-#: the presets the batch runner cannot fly (not an MRAC): flown by simulate's loop in the same tasks
-SIMULATE_PATH_TYPES = ("pid",)
 
 MetricName = Literal["rms_error_last4s_m", "altitude_rms_last4s_m", "max_error_m", "diverged", "divergence",
                      "diverged_at_s"]
@@ -125,10 +123,29 @@ class Environment:
 
 @dataclass(frozen=True)
 class Success:
-    """A run succeeds when it does not diverge and its RMS error over the last 4 s is at most
-    ``rms_error_max_m``."""
+    """A run succeeds when it does not diverge, its RMS horizontal error over the last 4 s is at most
+    ``rms_error_max_m`` and (when given) its altitude RMS over the last 4 s at most ``altitude_rms_max_m``.
+    A judgement, not a computation: ``campaign-report`` judges again with the file's thresholds, so a
+    change here needs no run flown again (it is not part of the campaign's digest)."""
 
     rms_error_max_m: float = 0.05
+    altitude_rms_max_m: float | None = None
+
+    def __post_init__(self) -> None:
+        if not self.rms_error_max_m > 0 or (self.altitude_rms_max_m is not None and not self.altitude_rms_max_m > 0):
+            raise ConfigError("success: the thresholds must be positive")
+
+    def judge(self, diverged: bool, rms: float | None, altitude_rms: float | None) -> bool:
+        """Whether one run succeeded (an undefined figure fails)."""
+        if diverged or rms is None or rms > self.rms_error_max_m:
+            return False
+        return self.altitude_rms_max_m is None or (altitude_rms is not None and altitude_rms <= self.altitude_rms_max_m)
+
+    def describe(self) -> str:
+        text = f"no divergence and RMS horizontal error over the last 4 s at most {self.rms_error_max_m * 1e3:g} mm"
+        if self.altitude_rms_max_m is not None:
+            text += f", altitude RMS at most {self.altitude_rms_max_m * 1e3:g} mm"
+        return text
 
 
 @dataclass(frozen=True)
@@ -183,8 +200,9 @@ class CampaignSpec:
             raise ConfigError(f"batch_size: must be >= 1, got {self.batch_size}")
         if self.duration_s is not None and self.duration_s <= 0:
             raise ConfigError(f"duration_s: must be positive, got {self.duration_s}")
-        if self.success.rms_error_max_m <= 0:
-            raise ConfigError("success.rms_error_max_m: must be positive")
+        for need in ("rms_error_last4s_m", "altitude_rms_last4s_m", "diverged"):
+            if need not in self.metrics:
+                raise ConfigError(f"metrics: keep {need} (success and the report read it)")
         wind = any(k in self.axes for k in ("wind_speed_m_s", "gust_m_s"))
         if wind and (self.environment.drag is None or not self.environment.drag.translational):
             raise ConfigError("axes: the wind acts through drag; give environment.drag (e.g. "
@@ -253,8 +271,8 @@ class CampaignSpec:
         import dataclasses
 
         data = dataclasses.asdict(self)
-        data.pop("description")
-        data.pop("maps")
+        for judgement in ("description", "maps", "success"):  # what campaign-report reads, not the runs
+            data.pop(judgement)
         return hashlib.sha256(json.dumps(data, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 

@@ -3,7 +3,9 @@ process, in parallel over the cores, each with its own controller state.
 
 Each vehicle is the loop of :func:`quad_offboard.sim.closed_loop.simulate` (thrust-torque plant): the
 compiled controller step (:func:`quad_offboard.control.fast.mrac_step`, the twin of the readable
-:class:`~quad_offboard.control.mrac.MRACController`) at the controller rate, the shared compiled truth
+:class:`~quad_offboard.control.mrac.MRACController`; for the ``pid`` baseline
+:func:`quad_offboard.control.fast_pid.pid_step`, the twin of :class:`~quad_offboard.control.pid.PIDController`)
+at the controller rate, the shared compiled truth
 (:func:`quad_offboard.vehicle.truth.truth_substeps`, eq. 4-5 with saturation, motor lag, efficiencies and
 scripted events) at the physics rate. The whole flight of every vehicle runs inside one compiled
 function; ``numba.prange`` spreads the vehicles over the cores (one level of parallelism: the kernels
@@ -36,6 +38,7 @@ from typing import Any
 import numpy as np
 
 from quad_offboard.control.fast import DIAGNOSTIC_NAMES, N_DIAG, FastMRACController, mrac_step
+from quad_offboard.control.fast_pid import FastPIDController, pid_step
 from quad_offboard.jit import JIT_AVAILABLE, njit, prange
 from quad_offboard.logs.controller_log import TIMING_FIELDS, FlightRecord
 from quad_offboard.metrics import LAST_WINDOW_S, metric_spec
@@ -152,7 +155,8 @@ def _divergence_code(x: np.ndarray) -> int:
 
 @njit(cache=True)
 def fly_one(cf, ci, st, tc, x, rotors, derivs, dist, n_ticks, n_sub, physics_hz, stop_on_divergence,
-            t_last_from, ctrl_out, truth_out, res, rec_x, rec_out, record, wind, noise, measure_mode, n_delay):
+            t_last_from, ctrl_out, truth_out, res, rec_x, rec_out, record, wind, noise, measure_mode, n_delay,
+            kind=0):
     """One vehicle's whole flight (the loop of ``simulate``), in place; see the module docstring.
 
     *derivs* (n_ticks, m, kd) desired outputs' derivatives per tick; *dist* (n_ticks * n_sub or 1, 11)
@@ -160,7 +164,9 @@ def fly_one(cf, ci, st, tc, x, rotors, derivs, dist, n_ticks, n_sub, physics_hz,
     12) sensor noise per tick, applied by :func:`quad_offboard.sim.environment.measure_state` in
     *measure_mode*; *n_delay* the measurement delay in physics steps (the controller reads the truth of
     that many steps ago); *res* the result row; with *record* every tick's true state and controller
-    output go to *rec_x* (n_ticks, 12) and *rec_out* (n_ticks, len(ctrl_out)).
+    output go to *rec_x* (n_ticks, 12) and *rec_out* (n_ticks, len(ctrl_out)). *kind* 0 steps an MRAC
+    (:func:`~quad_offboard.control.fast.mrac_step`), 1 the pid baseline
+    (:func:`~quad_offboard.control.fast_pid.pid_step`, *ci* unused).
     """
     m = derivs.shape[1]
     dt = 1.0 / physics_hz
@@ -188,7 +194,10 @@ def fly_one(cf, ci, st, tc, x, rotors, derivs, dist, n_ticks, n_sub, physics_hz,
             measure_state(x, noise[k if nn > 1 else 0], measure_mode, xm)
         else:
             measure_state(hist[(k * n_sub - n_delay) % ring], noise[k if nn > 1 else 0], measure_mode, xm)
-        mrac_step(cf, ci, st, xm, derivs[k], ctrl_out)
+        if kind == 0:
+            mrac_step(cf, ci, st, xm, derivs[k], ctrl_out)
+        else:
+            pid_step(cf, st, xm, derivs[k], ctrl_out)
         if record:
             for j in range(12):
                 rec_x[k, j] = x[j]
@@ -232,13 +241,13 @@ def fly_one(cf, ci, st, tc, x, rotors, derivs, dist, n_ticks, n_sub, physics_hz,
 @njit(parallel=True, cache=True)
 def _fly_all(CF, CI, ST, TC, X, ROT, DERIVS, traj_of, DIST, dist_of, n_ticks, n_sub, physics_hz,
              stop_on_divergence, t_last_from, COUT, TOUT, RES, REC_X, REC_OUT, record, WIND, wind_of, NOISE,
-             noise_of, MODE, DELAY):
+             noise_of, MODE, DELAY, KIND):
     n = CF.shape[0]
     for v in prange(n):
         rv = v * int(record)  # the record arrays have one row when nothing is recorded
         fly_one(CF[v], CI[v], ST[v], TC[v], X[v], ROT[v], DERIVS[traj_of[v]], DIST[dist_of[v]], n_ticks,
                 n_sub, physics_hz, stop_on_divergence, t_last_from, COUT[v], TOUT[v], RES[v], REC_X[rv],
-                REC_OUT[rv], record, WIND[wind_of[v]], NOISE[noise_of[v]], MODE[v], DELAY[v])
+                REC_OUT[rv], record, WIND[wind_of[v]], NOISE[noise_of[v]], MODE[v], DELAY[v], KIND[v])
 
 
 N_WIND_ROW = 3
@@ -281,7 +290,8 @@ def reference_table(traj, n_ticks: int, n_sub: int, physics_hz: float, kd: int =
 def run_batch(jobs: list[BatchJob], *, rate_hz: float = 250.0, physics_hz: float = 1000.0,
               duration_s: float | None = None, record: bool = False, stop_on_divergence: bool = False,
               estimated: VehicleParams | None = None,
-              controllers: list[FastMRACController] | None = None) -> tuple[list[BatchResult], dict[str, float]]:
+              controllers: list[FastMRACController | FastPIDController] | None = None
+              ) -> tuple[list[BatchResult], dict[str, float]]:
     """Fly every job (thrust-torque plant) and return (results in job order, timing figures).
 
     All jobs share the duration (*duration_s*, default the longest scenario's) and the rates. The
@@ -307,8 +317,10 @@ def run_batch(jobs: list[BatchJob], *, rate_hz: float = 250.0, physics_hz: float
     n_ticks = int(math.floor(duration / period + 1e-9)) + 1
 
     # controllers: one design per (preset, heading, vehicle file), copied per vehicle
-    ctrls: list[FastMRACController] = []
-    cache: dict[tuple, FastMRACController] = {}
+    from quad_offboard.control.pid import PIDController
+
+    ctrls: list[FastMRACController | FastPIDController] = []
+    cache: dict[tuple, FastMRACController | FastPIDController] = {}
     for i, (job, sc) in enumerate(zip(jobs, scenarios)):
         if controllers is not None:
             ctrls.append(controllers[i])
@@ -318,11 +330,12 @@ def run_batch(jobs: list[BatchJob], *, rate_hz: float = 250.0, physics_hz: float
             est = estimated if estimated is not None else load_vehicle(sc.truth.vehicle)
             c = build_controller(job.preset, est, heading_rad=math.radians(sc.heading_deg), rate_hz=rate_hz,
                                  compiled=True)
-            if not isinstance(c, FastMRACController):
-                raise ValueError(f"preset {job.preset!r}: the batch runner flies the MRAC presets "
-                                 "(the pid baseline runs in simulate)")
             if c.plant.kind != "thrust-torque":
                 raise ValueError("the batch runner flies the thrust-torque plant")
+            if isinstance(c, PIDController):
+                c = FastPIDController(c)  # the pid baseline's compiled twin
+            elif not isinstance(c, FastMRACController):
+                raise ValueError(f"preset {job.preset!r}: the batch runner flies the MRAC and pid presets")
             cache[key] = c
         ctrls.append(cache[key])
     n = len(jobs)
@@ -345,6 +358,7 @@ def run_batch(jobs: list[BatchJob], *, rate_hz: float = 250.0, physics_hz: float
                               lambda o: (o.noise, o.seed), opts, 12, n_ticks)
     MODE = np.array([o.measure_mode() for o in opts], dtype=np.int64)
     DELAY = np.array([o.delay_steps(physics_hz) for o in opts], dtype=np.int64)
+    KIND = np.array([1 if isinstance(c, FastPIDController) else 0 for c in ctrls], dtype=np.int64)
     xm0 = np.zeros(12)
     for v, (c, sc) in enumerate(zip(ctrls, scenarios)):
         CF[v, : c.cf.size] = c.cf
@@ -410,7 +424,7 @@ def run_batch(jobs: list[BatchJob], *, rate_hz: float = 250.0, physics_hz: float
     t1 = time.perf_counter()
     _fly_all(CF, CI, ST, TC, X, ROT, DERIVS, traj_of, DIST, dist_of, n_ticks, n_sub, physics_hz,
              stop_on_divergence, t_last_from, COUT, TOUT, RES, REC_X, REC_OUT, record, WIND, wind_of, NOISE,
-             noise_of, MODE, DELAY)
+             noise_of, MODE, DELAY, KIND)
     t2 = time.perf_counter()
     # the live controller objects follow the flown state (theta, psi ... after the flight)
     for v, c in enumerate(ctrls):
@@ -443,8 +457,8 @@ def run_batch(jobs: list[BatchJob], *, rate_hz: float = 250.0, physics_hz: float
     return results, timing
 
 
-def _flight_record(sc: Scenario, ctrl: FastMRACController, name: str, physics_hz: float, duration: float,
-                   n_sub: int, x: np.ndarray, out: np.ndarray, y_d: np.ndarray, cause: str | None,
+def _flight_record(sc: Scenario, ctrl: FastMRACController | FastPIDController, name: str, physics_hz: float,
+                   duration: float, n_sub: int, x: np.ndarray, out: np.ndarray, y_d: np.ndarray, cause: str | None,
                    diverged_at: float | None, nonfinite_at: float, compute_ms: float) -> FlightRecord:
     """The :class:`FlightRecord` of one recorded vehicle, as ``simulate`` assembles it."""
     n = x.shape[0]
@@ -452,8 +466,8 @@ def _flight_record(sc: Scenario, ctrl: FastMRACController, name: str, physics_hz
     period = n_sub / physics_hz
     if nonfinite_at >= 0 and cause != "non-finite state":
         cause = f"{cause}, then non-finite state at t = {nonfinite_at:.3f} s"
-    adapt = bool(ctrl.config.adapt)
-    names = DIAGNOSTIC_NAMES if adapt else ("theta_dev_norm", "alarm")
+    adapt = bool(getattr(ctrl.config, "adapt", False))
+    names = () if isinstance(ctrl, FastPIDController) else DIAGNOSTIC_NAMES if adapt else ("theta_dev_norm", "alarm")
     diagnostics = {k: out[:, 5 * m + DIAGNOSTIC_NAMES.index(k)].copy() for k in sorted(names)}
     timing = {k: np.full(n, math.nan) for k in TIMING_FIELDS}
     timing["loop_dt_ms"] = np.full(n, period * 1e3)
