@@ -288,8 +288,8 @@ def test_dask_cluster_worker_killed_mid_campaign_then_resume(tmp_path):
     procs += workers
     src = tmp_path / "small.yaml"
     # gusty figure-8 tasks (a Dryden stream per point, ~0.2 s each): tasks in flight when the kill comes
-    src.write_text("scenarios: [figure8]\npresets: [pid, recommended]\nduration_s: 8.0\nbatch_size: 4\n"
-                   "samples: 6\nenvironment: {drag: {linear_n_s_m: [0.2, 0.2, 0.3]}}\n"
+    src.write_text("scenarios: [figure8]\npresets: [pid, recommended]\nduration_s: 8.0\nbatch_size: 1\n"
+                   "samples: 8\nenvironment: {drag: {linear_n_s_m: [0.2, 0.2, 0.3]}}\n"
                    "axes: {mass_scale: {values: [0.9, 1.3]}, gust_m_s: {uniform: [0.5, 1.5]}}\n")
     out = tmp_path / "out"
     cmd = [sys.executable, "-m", "quad_offboard", "campaign", str(src), "--scheduler", address, "--out", str(out)]
