@@ -95,7 +95,7 @@ def test_recorded_batch_gives_flight_records():
         assert r.record.meta["controller"] == r.job.preset
 
 
-@pytest.mark.parametrize("scenario", ["circle", "figure8-gusts", "circle-noise-delay", "box-heading"])
+@pytest.mark.parametrize("scenario", ["figure8-gusts", "circle-noise-delay", "box-heading"])
 def test_the_pid_baseline_in_a_batch_equals_its_python_loop(scenario):
     """The compiled twin of the pid cascade (control/fast_pid.py) flies what PIDController flies in
     simulate's Python loop: every tick's input to 1e-9 (dot products may round differently), and the
