@@ -108,6 +108,32 @@ class Event:
 
 
 @dataclass(frozen=True)
+class EstimatorReset:
+    """At scenario time ``t_s`` the autopilot's estimator resets its local frame (a new GPS or vision
+    fix, a heading alignment): what it reports jumps by ``shift_m`` (NED, m) and turns by ``yaw_deg``
+    about the local origin while the vehicle itself does not move (:mod:`quad_offboard.vehicle.frames`).
+    Only the bundled SITL enacts it (its ODOMETRY's reset_counter counts it); ``simulate``'s controller
+    reads the truth, which no reset moves, so there it changes nothing."""
+
+    t_s: float
+    shift_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    yaw_deg: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not self.t_s >= 0.0 or len(self.shift_m) != 3:
+            raise ConfigError(f"estimator_resets at t={self.t_s}: needs t_s >= 0 and shift_m [dx, dy, dz]")
+
+    @property
+    def shift(self):
+        """The frame jump as a :class:`quad_offboard.vehicle.frames.FrameShift`."""
+        import math
+
+        from quad_offboard.vehicle.frames import FrameShift
+
+        return FrameShift(math.radians(self.yaw_deg), tuple(float(v) for v in self.shift_m), 1)
+
+
+@dataclass(frozen=True)
 class Disturbance:
     """What the scripted events impose at one instant."""
 
@@ -184,6 +210,7 @@ class Scenario:
     initial_state: InitialState = field(default_factory=InitialState)
     reference: dict[str, Any] = field(default_factory=lambda: {"type": "hover"})
     events: tuple[Event, ...] = ()
+    estimator_resets: tuple[EstimatorReset, ...] = ()
 
     def __post_init__(self) -> None:
         if self.duration_s <= 0:
@@ -218,3 +245,31 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
         return build_dataclass(Scenario, data)
     except ConfigError as exc:
         raise ConfigError(f"{path}: {exc}") from exc
+
+
+#: the largest fingerprint: 24 bits, an integer a float32 (PARAM_VALUE.param_value) holds exactly
+FINGERPRINT_BITS = 24
+
+
+def scenario_fingerprint(scenario: Scenario) -> int:
+    """A 24-bit fingerprint (1 .. 2^24 - 1) of everything a scenario says but its name and description.
+
+    The SITL publishes it as the read-only parameter ``SITL_SCEN_ID`` (0: no scenario) and ``fly`` compares
+    it with its own before it engages: a flight against a SITL that runs another scenario (other truth,
+    events or start point) would otherwise fly, and report figures of a run that never happened."""
+    import dataclasses
+    import hashlib
+    import json
+
+    def plain(v: Any) -> Any:
+        if isinstance(v, np.ndarray):
+            return v.tolist()
+        if isinstance(v, float):
+            return repr(v)  # exact: 0.1 and 0.1000000001 differ
+        return str(v)
+
+    fields = dataclasses.asdict(scenario)
+    del fields["name"], fields["description"]  # a copy under another name is the same flight
+    text = json.dumps(fields, sort_keys=True, default=plain)
+    digest = int(hashlib.sha256(text.encode()).hexdigest(), 16)
+    return digest % ((1 << FINGERPRINT_BITS) - 1) + 1

@@ -36,6 +36,9 @@ class FlyConfig:
     vehicle: str = "paper"
     output: OutputKind = "thrust-torque"
     autopilot: Literal["auto", "px4", "ardupilot"] = "auto"
+    #: the autopilot's MAVLink system id; None: the first autopilot heard, and a flight refused if
+    #: another one answers on the same link (which one to command is the user's choice, not the link's)
+    target_system: int | None = None
     rate_hz: float = 250.0
     #: Telemetry rate requested with SET_MESSAGE_INTERVAL (ODOMETRY, or LOCAL_POSITION_NED + ATTITUDE), Hz.
     telemetry_hz: float = 250.0
@@ -64,11 +67,17 @@ class FlyConfig:
     #: Never in lockstep (there the link costs no simulated time).
     delay_compensation: Literal["auto", "on", "off"] = "auto"
     delay_compensation_min_ms: float = 5.0
+    #: An estimator frame reset (ODOMETRY reset_counter, or a jump the reported velocities cannot explain)
+    #: is taken out of the state the controller sees (``rebase``, quad_offboard/service/estimator.py), or
+    #: flown as it comes (``ignore``: the jump becomes a tracking error).
+    estimator_reset: Literal["rebase", "ignore"] = "rebase"
     takeoff: TakeoffConfig = field(default_factory=TakeoffConfig)
     safety: SafetyConfig = field(default_factory=SafetyConfig)
     limits: OutputLimits = field(default_factory=OutputLimits)
 
     def __post_init__(self) -> None:
+        if self.target_system is not None and not 1 <= self.target_system <= 255:
+            raise ConfigError(f"target_system: a MAVLink system id is 1..255, got {self.target_system}")
         if not 1.0 <= self.rate_hz <= 2000.0:
             raise ConfigError(f"rate_hz: must be in [1, 2000] Hz, got {self.rate_hz:g}")
         if not 0 <= self.rt_priority <= 99:
