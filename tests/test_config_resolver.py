@@ -15,6 +15,7 @@ from pathlib import Path
 import pytest
 import yaml
 
+from quad_offboard.campaign.spec import load_campaign
 from quad_offboard.config import ConfigError, bundled_root, config_kinds, config_names, load_yaml, resolve_config
 from quad_offboard.control.factory import load_preset
 from quad_offboard.scenario import load_scenario
@@ -30,6 +31,7 @@ LOADERS = {
     "scenarios": load_scenario,
     "sitl": load_sitl_config,
     "fly": load_fly_config,
+    "campaigns": load_campaign,
 }
 
 
