@@ -3,7 +3,7 @@ the worst runs with the ``simulate`` command that replays each.
 
 A map puts two axes of the campaign on x and y (grid axes at their values, random axes in equal bins
 over the drawn range) and shows, per preset side by side, the success rate of the runs in each cell
-(top row) and their median RMS horizontal error over the last 4 s (bottom row, log colour scale,
+(top row) and their median RMS horizontal error over the last 4 s (bottom row, log colour scale up to 10 m,
 diverged runs counted as infinite: black where most of a cell's runs diverged). Pure functions build the
 numbers (:func:`cell_grid`, :func:`summary_rows`, :func:`worst_runs`); only :func:`write_report` does I/O.
 """
@@ -21,7 +21,8 @@ from quad_offboard.campaign.run import load_copy, read_results
 from quad_offboard.campaign.spec import CampaignSpec, MapSpec
 
 RMS_VMIN_M = 1e-4
-RMS_VMAX_M = 1.0
+#: top of the RMS colour scale: larger finite errors take its top colour, a diverged cell the 'over' black
+RMS_VMAX_M = 10.0
 
 
 @dataclass(frozen=True)
@@ -190,7 +191,7 @@ def draw_map(spec: CampaignSpec, cols: dict[str, np.ndarray], scenario: str, m: 
             continue
         c = cell_grid(cols[m.x][sel].astype(float), cols[m.y][sel].astype(float), cols["success"][sel].astype(bool),
                       rms_all[sel], not spec.axes[m.x].random, not spec.axes[m.y].random, m.bins, edges)
-        rms = np.where(np.isinf(c.rms_median), RMS_VMAX_M * 10, np.clip(c.rms_median, RMS_VMIN_M, None))
+        rms = np.where(np.isinf(c.rms_median), RMS_VMAX_M * 10, np.clip(c.rms_median, RMS_VMIN_M, RMS_VMAX_M))
         im_ok = axs[0, j].pcolormesh(c.x_edges, c.y_edges, c.success, cmap=cmap_ok, vmin=0, vmax=1)
         im_rms = axs[1, j].pcolormesh(c.x_edges, c.y_edges, rms, cmap=cmap_rms,
                                       norm=LogNorm(vmin=RMS_VMIN_M, vmax=RMS_VMAX_M))
@@ -203,8 +204,8 @@ def draw_map(spec: CampaignSpec, cols: dict[str, np.ndarray], scenario: str, m: 
                 axs[i, j].set_ylabel(m.y)
     if im_ok is not None:
         fig.colorbar(im_ok, ax=axs[0, :], label="success rate", shrink=0.9)
-        cb = fig.colorbar(im_rms, ax=axs[1, :], label="RMS error, last 4 s (m); black: diverged", extend="max",
-                          shrink=0.9)
+        cb = fig.colorbar(im_rms, ax=axs[1, :], label=f"RMS last 4 s (m, top >= {RMS_VMAX_M:g}); black: diverged",
+                          extend="max", shrink=0.9)
         cb.ax.axhline(spec.success.rms_error_max_m, color="red", lw=1.5)
     fig.suptitle(f"{spec.name}: {scenario}; success = {spec.success.describe()}", fontsize=10)
     path.parent.mkdir(parents=True, exist_ok=True)
