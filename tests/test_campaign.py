@@ -231,6 +231,7 @@ def test_success_is_a_judgement_outside_the_digest():
     assert Success().judge(False, 0.04, None)
     # thresholds change no run: the same digest (resume accepts it), other runs do change it
     assert spec_of(success={"rms_error_max_m": 0.01}).digest() == spec_of().digest()
+    assert parse_campaign(BASE, "another-name").digest() == spec_of().digest()  # resume from DIR/campaign.yaml
     assert spec_of(duration_s=5.0).digest() != spec_of().digest()
 
 

@@ -271,7 +271,7 @@ class CampaignSpec:
         import dataclasses
 
         data = dataclasses.asdict(self)
-        for judgement in ("description", "maps", "success"):  # what campaign-report reads, not the runs
+        for judgement in ("name", "description", "maps", "success"):  # labels and what campaign-report reads
             data.pop(judgement)
         return hashlib.sha256(json.dumps(data, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
