@@ -38,7 +38,8 @@ from pymavlink.dialects.v20 import common as mavlink
 from quad_offboard.control.base import Controller, ControlOutput
 from quad_offboard.control.predictor import DelayPredictor
 from quad_offboard.logs.controller_log import TIMING_FIELDS, ControllerLogWriter, FlightRecord
-from quad_offboard.metrics import compute_metrics, metric_spec
+from quad_offboard.logs.record import flight_meta, flight_record
+from quad_offboard.metrics import compute_metrics
 from quad_offboard.scenario import Scenario
 from quad_offboard.service import handshake
 from quad_offboard.service.config import FlyConfig
@@ -60,7 +61,7 @@ from quad_offboard.service.supervisor import (
 )
 from quad_offboard.service.timing import FixedRateClock, GcGuard, PhaseLock, RealtimePriority, TimingStats
 from quad_offboard.sim.closed_loop import divergence
-from quad_offboard.vehicle.dynamics import INPUT_NAMES, OUTPUT_INDICES, RATE_INPUT_NAMES
+from quad_offboard.vehicle.dynamics import INPUT_NAMES, RATE_INPUT_NAMES
 from quad_offboard.vehicle.params import VehicleParams, load_vehicle
 
 log = logging.getLogger("quad_offboard.service")
@@ -121,7 +122,7 @@ class FlyRequest:
 
 class TickRecorder:
     """Collects the control phase, one entry per controller tick, and writes each tick to the
-    controller log (the sim engineer's :class:`ControllerLogWriter`, flushed every row) at once.
+    controller log (:class:`ControllerLogWriter`, flushed every row) at once.
 
     Kept as flat ``array('d')`` columns, not one object per tick: a 20 s flight at 250 Hz used to keep
     5000 :class:`ControlOutput` objects, dicts and arrays (memory, and objects for the garbage collector
@@ -181,18 +182,9 @@ class TickRecorder:
 
     def record(self, summary: dict[str, Any]) -> FlightRecord:
         """The flown ticks as the shared :class:`FlightRecord` (what ``compute_metrics`` reads)."""
-        n = len(self.t)
-        x = np.array(self._x, float).reshape(n, 12)
-
-        def col(name: str) -> np.ndarray:
-            return np.array(self._cols[name], float).reshape(n, 4)
-
-        return FlightRecord(
-            meta=dict(self.meta, input_names=list(self.input_names)), t=np.array(self.t, float), x=x,
-            y=x[:, list(OUTPUT_INDICES)], y_m=col("y_m"), y_d=col("y_d"), e=col("e"), r=col("r"), u=col("u"),
-            diagnostics={k: np.array(v, float) for k, v in sorted(self.diagnostics.items())},
-            timing={k: np.array(v, float) for k, v in self.timing.items()},
-            summary=summary)
+        return flight_record(dict(self.meta, input_names=list(self.input_names)), self.t, self._x,
+                             **self._cols, diagnostics=dict(sorted(self.diagnostics.items())), timing=self.timing,
+                             summary=summary)
 
     def close(self, summary: dict[str, Any]) -> None:
         if self.writer is not None:
@@ -246,7 +238,7 @@ def position_in_scenario(x_local: np.ndarray, scenario: Scenario) -> np.ndarray:
 
 
 def build_flight_controller(cfg: FlyConfig, params: VehicleParams, heading_rad: float) -> Controller:
-    """The same controller object the in-process simulation builds (MRAC engineer's factory)."""
+    """The same controller object the in-process simulation builds (:func:`quad_offboard.control.build_controller`)."""
     from quad_offboard.control.factory import build_controller
 
     plant_kind = "rates" if cfg.output == "rates" else "thrust-torque"
@@ -607,7 +599,7 @@ class FlightRunner:
     async def _watchdog(self) -> None:
         """Telemetry timeout and link loss, checked every 10 ms of wall time.
 
-        In lockstep the telemetry timeout counts simulated time (issue 10): a SITL starved of CPU only
+        In lockstep the telemetry timeout counts simulated time: a SITL starved of CPU only
         runs slower, and time there moves only when the loop answers, so a wall-clock timeout would
         fail safe on a healthy flight; a dead SITL is caught by ``lockstep_link_timeout_s`` of wall
         time without any message instead."""
@@ -804,29 +796,27 @@ class FlightRunner:
         plant_kind = self.controller.plant.kind
         self.predictor = None if self.req.lockstep or cfg.delay_compensation == "off" else \
             DelayPredictor(self.params, plant_kind)
-        meta = {
-            "source": "fly", "scenario": self.req.scenario.name, "controller": cfg.controller,
-            "plant_kind": plant_kind, "rate_hz": cfg.rate_hz, "duration_s": self.req.duration,
-            "metric_spec": metric_spec(self.req.scenario).as_dict(), "url": self.req.url,
-            "lockstep": self.req.lockstep, "output": cfg.output, "autopilot": self.flavour,
-        }
-        log_path = self.req.log_dir / "controller_log.csv" if self.req.log_dir else None
         names = RATE_INPUT_NAMES if plant_kind == "rates" else INPUT_NAMES
+        meta = flight_meta("fly", self.req.scenario, cfg.controller, plant_kind, cfg.rate_hz, self.req.duration,
+                           names, url=self.req.url, lockstep=self.req.lockstep, output=cfg.output,
+                           autopilot=self.flavour)
+        log_path = self.req.log_dir / "controller_log.csv" if self.req.log_dir else None
         self.recorder = TickRecorder(meta, names, log_path)
         if abs(1.0 / self.controller.period_s - cfg.rate_hz) > 1e-6 * cfg.rate_hz:
             raise FlightAbort(EXIT_ERROR, f"controller period {self.controller.period_s} s does not match "
                               f"--rate {cfg.rate_hz:g} Hz")
         if -x[2] < cfg.takeoff.ground_altitude_m:
-            if self.flavour != "px4":
-                raise FlightAbort(EXIT_HANDSHAKE, "the vehicle is on the ground: take off to the scenario "
-                                  "origin (e.g. GUIDED takeoff) before flying offboard on ArduPilot")
             self.phase = "takeoff"
             self.note(logging.INFO, "on the ground (altitude %.2f m): will climb to the scenario's start "
                       "point first", -x[2])
 
     async def engage(self) -> None:
-        """Stream, switch to OFFBOARD/GUIDED_NOGPS and arm (confirmed in the heartbeat)."""
+        """Stream, switch to OFFBOARD/GUIDED_NOGPS and arm (confirmed in the heartbeat); ArduPilot on the
+        ground: the GUIDED take-off first (:meth:`_guided_takeoff`)."""
         takeoff = self.phase == "takeoff"
+        if takeoff and self.flavour == "ardupilot":
+            await self._guided_takeoff()
+            return
         stream_ticks = int(math.ceil(self.cfg.prearm_stream_s * self.cfg.rate_hz))
         self.note(logging.INFO, "streaming %s setpoints for %.1f s before %s",
                   "position" if takeoff else "safe", self.cfg.prearm_stream_s,
@@ -859,6 +849,67 @@ class FlightRunner:
             await self._until_stop(self._climb())
         if not self.stop_event.is_set():
             self.phase = "control"
+
+    async def _guided_takeoff(self) -> None:
+        """ArduCopter from the ground: GUIDED, arm, MAV_CMD_NAV_TAKEOFF to the start point's altitude, the
+        autopilot's climb, a position target to the start point in GUIDED, then GUIDED_NOGPS for the loop.
+
+        No attitude target may go while GUIDED flies the take-off (it would replace it), so in real time
+        nothing is sent during the climb; in lockstep each tick of the bundled SITL is answered with the
+        start point as a position target (what the take-off flies). Leaving GUIDED or disarming meanwhile
+        is a takeover (exit 6), as in the loop."""
+        lockstep = self.req.lockstep
+        alt = float(-self.takeoff_target[2])
+        self.note(logging.INFO, "taking off in GUIDED to %.2f m (MAV_CMD_NAV_TAKEOFF), then GUIDED_NOGPS", alt)
+        self.phase = "paused" if lockstep else "idle"
+        try:
+            await self._until_stop(handshake.guided_takeoff(self.session, alt, self.cfg.confirm_timeout_s))
+        except handshake.HandshakeError as exc:
+            self.phase = "stream" if lockstep else "idle"
+            raise FlightAbort(EXIT_HANDSHAKE, f"handshake failed: {exc}") from exc
+        except TimeoutError as exc:
+            raise FlightAbort(EXIT_LINK_LOST, "handshake failed: the autopilot did not answer "
+                              f"({exc or 'no COMMAND_ACK'})") from exc
+        if self.stop_event.is_set():
+            return
+        guided = handshake.guided_mode()
+
+        async def climb() -> None:
+            while True:  # vertical climb by the autopilot; then the start point as a GUIDED position target
+                await asyncio.sleep(0.05)
+                hb = self.session.heartbeat
+                if not hb.armed or not handshake.in_mode(hb, guided, "ardupilot"):
+                    raise FlightAbort(EXIT_TAKEOVER, f"take-off interrupted: the autopilot left GUIDED (now "
+                                      f"{hb.mode}{'' if hb.armed else ', disarmed'}); nothing commanded since")
+                x = self.telemetry.x_p
+                if self.phase == "idle" and x is not None and \
+                        abs(x[2] - self.takeoff_target[2]) < self.cfg.takeoff.tolerance_m:
+                    self.phase = "hold-position"
+
+        self.phase = "hold-position" if lockstep else "idle"
+        watch = asyncio.ensure_future(climb())
+        reach = asyncio.ensure_future(self._until_stop(self._climb()))
+        try:
+            await asyncio.wait({watch, reach}, return_when=asyncio.FIRST_COMPLETED)
+        finally:
+            for task in (watch, reach):
+                task.cancel()
+                with contextlib.suppress(asyncio.CancelledError):
+                    await task
+        if self.stop_event.is_set():
+            return
+        if lockstep:
+            self.phase = "paused"  # vehicle time stands still while the mode changes
+        try:
+            await self._until_stop(handshake.set_mode(self.session, handshake.offboard_mode("ardupilot"),
+                                                      "ardupilot", self.cfg.confirm_timeout_s))
+        except handshake.HandshakeError as exc:
+            raise FlightAbort(EXIT_HANDSHAKE, f"handshake failed: {exc}") from exc
+        if self.stop_event.is_set():
+            return
+        self.engaged = True
+        self.note(logging.INFO, "armed and in GUIDED_NOGPS (heartbeat)")
+        self.phase = "control"
 
     async def _climb(self) -> None:
         cfg = self.cfg.takeoff

@@ -1,4 +1,4 @@
-"""In-process closed-loop simulation (issue 2, item 6): the nonlinear eq. 5 truth integrated by fixed-step
+"""In-process closed-loop simulation: the nonlinear eq. 5 truth integrated by fixed-step
 RK4 (default 1 kHz) under a sampled-data controller (default 250 Hz, zero-order hold).
 
 The controller is any object of the :class:`quad_offboard.control.base.Controller` protocol -- the same
@@ -10,13 +10,13 @@ thrust scaled by the motor efficiencies -> :func:`motor_map` back to [F_z, M_x, 
 net rotor speed Omega_r of the gyroscopic term from the same rotor speeds. For the rate plant the
 commanded body rates pass through the PX4-like :class:`quad_offboard.sim.rate_loop.RateLoop` first.
 
-The truth is integrated by the compiled stepper of :mod:`quad_offboard.vehicle.truth` (issue 7), the
+The truth is integrated by the compiled stepper of :mod:`quad_offboard.vehicle.truth`, the
 same kernels as the SITL's :class:`sitl.vehicle.TruthVehicle`, without ground: ``simulate`` is the SITL's
 truth, not a second copy. Events are sampled at the middle of each physics sub-step, as in the SITL (an
 event time on a sub-step boundary is then not moved by a rounding error in t). Without numba (or with
 ``QUAD_OFFBOARD_NO_JIT=1``) the same kernels run as plain Python, slower.
 
-A scenario's ``truth:`` options (issue 8; :class:`quad_offboard.sim.environment.TruthOptions`, the SITL's
+A scenario's ``truth:`` options (:class:`quad_offboard.sim.environment.TruthOptions`, the SITL's
 models of :mod:`quad_offboard.vehicle.environment`) add a first-order motor lag, drag, a mean wind with
 Dryden gusts (through the drag), white sensor noise and a measurement delay; by default there is none of
 them (ideal motors, eq. 5 exactly, the exact current state). The gusts of every sub-step and the noise of
@@ -43,14 +43,13 @@ import numpy as np
 
 from quad_offboard.control.base import Controller, ControlOutput
 from quad_offboard.logs.controller_log import TIMING_FIELDS, ControllerLogWriter, FlightRecord
-from quad_offboard.metrics import metric_spec
+from quad_offboard.logs.record import divergence_summary, flight_meta, flight_record
 from quad_offboard.scenario import Scenario
 from quad_offboard.sim.environment import TruthOptions, initial_rotor_speeds, measure_state
 from quad_offboard.sim.rate_loop import RateLoop, RateLoopGains
 from quad_offboard.trajectories import Trajectory
 from quad_offboard.vehicle.dynamics import (
     INPUT_NAMES,
-    OUTPUT_INDICES,
     RATE_INPUT_NAMES,
     inverse_motor_map,
     motor_map,
@@ -161,7 +160,7 @@ def simulate(scenario: Scenario, controller: Controller, *, estimated: VehiclePa
     n_ticks = int(math.floor(duration / controller.period_s + 1e-9)) + 1
     rate_loop = RateLoop(estimated, cfg.rate_loop) if plant_kind == "rates" else None
 
-    # the scenario's truth options (issue 8): motor lag, drag, wind, noise, delay; the random streams
+    # the scenario's truth options: motor lag, drag, wind, noise, delay; the random streams
     # drawn once here, as the compiled loop draws them (quad_offboard.sim.environment)
     opts = TruthOptions.of(scenario.truth)
     wind = opts.wind_rows(cfg.physics_hz, (n_ticks - 1) * n_sub)
@@ -251,24 +250,12 @@ def _record(scenario: Scenario, controller: Controller, controller_name: str | N
 
     keys = sorted({k for o in outs for k, v in o.diagnostics.items() if np.isscalar(v)})
     diagnostics = {k: np.array([float(o.diagnostics.get(k, math.nan)) for o in outs]) for k in keys}
-    x = np.array(rec_x).reshape(n, 12)
-    meta = {
-        "source": "simulate",
-        "scenario": scenario.name,
-        "controller": controller_name or controller.name,
-        "plant_kind": plant_kind,
-        "rate_hz": 1.0 / controller.period_s,
-        "physics_hz": cfg.physics_hz,
-        "duration_s": duration,
-        "input_names": list(RATE_INPUT_NAMES if plant_kind == "rates" else INPUT_NAMES),
-        "metric_spec": metric_spec(scenario).as_dict(),
-    }
-    return FlightRecord(
-        meta=meta, t=np.array(rec_t, float), x=x,
-        y=x[:, list(OUTPUT_INDICES)] if n else np.zeros((0, 4)),
-        y_m=stack(lambda o: o.y_m, 4), y_d=np.array(rec_yd).reshape(n, 4), e=stack(lambda o: o.e, 4),
-        r=stack(lambda o: o.r, 4), u=stack(lambda o: o.u, 4), diagnostics=diagnostics,
-        timing={k: np.array([tt[k] for tt in timing], float) for k in TIMING_FIELDS},
-        summary={"diverged": reason is not None, "divergence": reason, "diverged_at_s": diverged_at,
-                 "t_end_s": float(rec_t[-1]) if rec_t else 0.0},
-    )
+    meta = flight_meta("simulate", scenario, controller_name or controller.name, plant_kind,
+                       1.0 / controller.period_s, duration,
+                       RATE_INPUT_NAMES if plant_kind == "rates" else INPUT_NAMES, physics_hz=cfg.physics_hz)
+    t = np.array(rec_t, float)
+    return flight_record(
+        meta, t, np.array(rec_x).reshape(n, 12), y_d=np.array(rec_yd).reshape(n, 4), y_m=stack(lambda o: o.y_m, 4),
+        e=stack(lambda o: o.e, 4), r=stack(lambda o: o.r, 4), u=stack(lambda o: o.u, 4), diagnostics=diagnostics,
+        timing={k: [tt[k] for tt in timing] for k in TIMING_FIELDS},
+        summary=divergence_summary(reason, diverged_at, t))

@@ -1,10 +1,10 @@
-"""The one compiled truth stepper (issue 7): eq. 5 with the motor map of eq. 4, rotor saturation, motor
+"""The one compiled truth stepper: eq. 5 with the motor map of eq. 4, rotor saturation, motor
 lag, per-rotor efficiency, payload mass, drag on the air-relative velocity and RK4, shared by
 ``quad_offboard.sim.closed_loop.simulate``, the SITL's :class:`sitl.vehicle.TruthVehicle` and the batch
 runner.
 
 :mod:`quad_offboard.vehicle.dynamics` stays the readable specification; these kernels compute the same
-numbers (tests/test_truth_model.py checks the derivative and the RK4 step against it to 1e-12).
+numbers (tests/sim/test_truth_model.py checks the derivative and the RK4 step against it to 1e-12).
 
 Kernels (numba ``@njit(cache=True)`` via :mod:`quad_offboard.jit`; plain Python when it is off). All
 arrays are C-contiguous float64; nothing is allocated inside, so they can be called from other njit
@@ -47,7 +47,7 @@ from typing import Protocol
 import numpy as np
 
 from quad_offboard.jit import njit
-from quad_offboard.scenario import N_DIST, Event, disturbance_rows
+from quad_offboard.vehicle.events import N_DIST, Event, disturbance_rows
 from quad_offboard.vehicle.params import VehicleParams
 
 # --- constants layout ---------------------------------------------------------------------------------
@@ -57,7 +57,7 @@ TC_DRAG_LIN, TC_DRAG_QUAD, TC_DRAG_ANG = 12, 15, 18
 TC_DRAG_TRANS_ON, TC_DRAG_ANG_ON, TC_Z_GUARD = 21, 22, 23
 N_TC = 24
 
-# --- disturbance row layout (:func:`quad_offboard.scenario.disturbance_rows`) ------------------------
+# --- disturbance row layout (:func:`quad_offboard.vehicle.events.disturbance_rows`) ------------------------
 D_FORCE, D_TORQUE, D_MASS, D_EFF = 0, 3, 6, 7
 N_WIND = 3
 
@@ -292,7 +292,7 @@ class DisturbanceSchedule:
 
     The events' effect is piecewise constant between event boundaries (each ``t_s`` and pulse end), so
     when a step's sub-step times share one piece a cached single row (1 x 11) is returned and the
-    kernels broadcast it; otherwise :func:`quad_offboard.scenario.disturbance_rows` evaluates each time.
+    kernels broadcast it; otherwise :func:`quad_offboard.vehicle.events.disturbance_rows` evaluates each time.
     """
 
     def __init__(self, events: tuple[Event, ...] | list[Event]) -> None:
