@@ -6,8 +6,8 @@ PID -> thrust vector -> attitude P -> PX4 rate PID -> desaturating mixer); :func
 law written out with scalar loops, calling the *same* compiled PX4 kernels for the attitude and rate laws
 (:mod:`quad_offboard.control.px4`). Every constant is taken from the specification object
 (:func:`pack_pid`), so a change of gains or limits flows here; a change of the cascade itself is made
-in :mod:`quad_offboard.control.pid` first and then here (``tests/test_batch.py`` and
-``tests/test_campaign.py`` compare the two). The matrix-vector and dot products go through ``np.dot``
+in :mod:`quad_offboard.control.pid` first and then here (``tests/sim/test_batch.py`` and
+``tests/sim/test_campaign.py`` compare the two). The matrix-vector and dot products go through ``np.dot``
 (BLAS, as numpy's ``@`` in the specification), not hand-written sums: the rotor-speed square root of the
 gyroscopic term, sqrt(max(w^2, 0)), turns a rounding of a saturated rotor's w^2 = 0 into 1e-5 rad/s,
 so the two must round alike.
