@@ -19,6 +19,8 @@ DESCRIPTION = ("Offboard multivariable MRAC for quadrotors over MAVLink: design 
 EPILOG = "Run quad-offboard COMMAND --help for the options of one command."
 
 COMMANDS = ("design", "simulate", "fly", "demo", "plot", "report", "bench", "keygen", "impair")
+# campaigns (quad_offboard/campaign): the module of "campaign-report" is commands/campaign_report.py
+COMMANDS += ("campaign", "campaign-report")
 
 
 def build_parser(only: str | None = None) -> argparse.ArgumentParser:
@@ -29,9 +31,9 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name in COMMANDS if only is None else (only,):
         try:
-            mod = importlib.import_module(f"quad_offboard.commands.{name}")
+            mod = importlib.import_module(f"quad_offboard.commands.{name.replace('-', '_')}")
         except ModuleNotFoundError as exc:
-            if exc.name != f"quad_offboard.commands.{name}":
+            if exc.name != f"quad_offboard.commands.{name.replace('-', '_')}":
                 raise
             continue
         p = sub.add_parser(name, help=mod.HELP, description=mod.HELP)
