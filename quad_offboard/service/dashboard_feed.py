@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import logging
 import math
+import os
 import sys
 
 import numpy as np
@@ -69,12 +70,20 @@ def snapshot(runner: FlightRunner):
 
 
 async def open_dashboard(runner: FlightRunner):
-    """Start the rich Live dashboard for *runner*; returns the entered context (caller exits it)."""
-    # the frames are laid out and written by rich's refresh thread (quad_offboard.dashboard.Dashboard);
-    # a short switch interval gives the GIL back to the waking control loop promptly
-    from quad_offboard.dashboard import Dashboard
+    """Start the rich Live dashboard for *runner*; returns the entered context (caller exits it).
 
-    sys.setswitchinterval(0.001)
-    dash = Dashboard(lambda: snapshot(runner), refresh_hz=10, on_key=runner.on_key)
+    On a terminal the frames are drawn by a child process (quad_offboard/dashboard_process.py): drawing
+    then never holds the flight's GIL. Elsewhere (or with QUAD_OFFBOARD_DASHBOARD=thread) by rich's
+    refresh thread in this process, with a short switch interval that gives the GIL back to the waking
+    control loop promptly."""
+    from quad_offboard.dashboard import Dashboard
+    from quad_offboard.dashboard_process import DashboardProcess
+
+    mode = os.environ.get("QUAD_OFFBOARD_DASHBOARD") or ("process" if sys.stdout.isatty() else "thread")
+    if mode == "process":
+        dash = DashboardProcess(lambda: snapshot(runner), refresh_hz=10, on_key=runner.on_key)
+    else:
+        sys.setswitchinterval(0.001)
+        dash = Dashboard(lambda: snapshot(runner), refresh_hz=10, on_key=runner.on_key)
     await dash.__aenter__()
     return dash

@@ -151,3 +151,41 @@ def test_keys_ignored_when_not_a_tty() -> None:
         return KeyReader(lambda k: None, stream=io.StringIO()).start()
 
     assert asyncio.run(main()) is False
+
+
+def test_the_dashboard_child_process_draws_the_newest_frame(capfd) -> None:
+    """DashboardProcess: the flight's process only pickles snapshots into a pipe; the child process draws
+    them (here onto the test's stdout, not a terminal: rich prints the last frame when Live stops)."""
+    from quad_offboard.dashboard_process import DashboardProcess
+
+    n = []
+
+    def snap() -> DashboardSnapshot:
+        s = flying()
+        n.append(1)
+        s.t = 12.345 + len(n)
+        return s
+
+    async def main() -> DashboardProcess:
+        async with DashboardProcess(snap, refresh_hz=20) as dash:
+            await asyncio.sleep(0.3)
+        return dash
+
+    dash = asyncio.run(main())
+    assert dash.frames >= 3 and dash.dropped == 0
+    assert dash._proc is not None and dash._proc.returncode == 0  # ended on EOF, not killed
+    out = capfd.readouterr().out
+    assert "quad-offboard" in out and f"{12.345 + len(n):.2f}"[:5] in out
+
+
+def test_frames_are_length_prefixed_pickles() -> None:
+    import pickle
+
+    from quad_offboard.dashboard_process import _frames
+
+    a, b = pickle.dumps(flying()), pickle.dumps({"x": 1})
+    buf = bytearray(len(a).to_bytes(4, "little") + a + len(b).to_bytes(4, "little") + b[:3])
+    got = _frames(buf)
+    assert len(got) == 1 and isinstance(got[0], DashboardSnapshot)
+    buf += b[3:]
+    assert _frames(buf) == [{"x": 1}] and not buf
