@@ -70,6 +70,8 @@ class LinkStats:
     #: valid messages from a sender other than the autopilot's address that did not move the reply
     #: address (udpin: another system, or a spoofer without the autopilot's ids)
     foreign_rx: int = 0
+    #: autopilot heartbeats among those (sysid, compid) -> MAV_AUTOPILOT: a second vehicle on the link
+    foreign_autopilots: dict[tuple[int, int], int] = field(default_factory=dict)
     queue_dropped: int = 0
     listener_errors: int = 0
     rx_by_type: dict[str, int] = field(default_factory=lambda: defaultdict(int))
@@ -364,6 +366,9 @@ class MavlinkConnection:
                 continue
             if sender is not None and self.transport is not None and not self._accept_from(sender, msg, now):
                 self.stats.foreign_rx += 1
+                if msg.get_type() == "HEARTBEAT" and msg.get_srcComponent() == 1 and \
+                        msg.autopilot != mavlink.MAV_AUTOPILOT_INVALID and len(self.stats.foreign_autopilots) < 64:
+                    self.stats.foreign_autopilots.setdefault((msg.get_srcSystem(), 1), int(msg.autopilot))
                 continue
             self.stats._record_rx(msg, now)
             if self.tlog is not None:

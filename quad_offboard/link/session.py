@@ -214,6 +214,15 @@ class AutopilotSession:
                 self.conn.stats.listener_errors += 1
                 log.exception("session listener %r failed on %s", listener, mtype)
 
+    def other_autopilots_heard(self) -> dict[tuple[int, int], str]:
+        """Every autopilot heard that is not the target: through this session, or dropped by the link
+        for its address (udpin keeps only the target's address once it is found)."""
+        out = dict(self.other_autopilots)
+        for key, autopilot in self.conn.stats.foreign_autopilots.items():
+            if self.target is None or key != (self.target.system, self.target.component):
+                out.setdefault(key, autopilot_flavour(autopilot))
+        return out
+
     def _check_waiters(self) -> None:
         for predicate, fut in list(self._heartbeat_waiters):
             if fut.done():

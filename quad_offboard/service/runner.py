@@ -784,8 +784,9 @@ class FlightRunner:
         if bad is not None and bad.kind in ("geofence", "altitude"):
             raise FlightAbort(EXIT_CONFIG, f"the scenario starts outside the safety limits ({bad.cause}): "
                               "widen the geofence/altitude window in the --config file")
-        if self.session.other_autopilots and cfg.target_system is None:
-            heard = ", ".join(f"{s}/{c} ({f})" for (s, c), f in sorted(self.session.other_autopilots.items()))
+        others = self.session.other_autopilots_heard()
+        if others and cfg.target_system is None:
+            heard = ", ".join(f"{s}/{c} ({f})" for (s, c), f in sorted(others.items()))
             raise FlightAbort(EXIT_CONFIG, f"more than one autopilot answers on {self.req.url}: "
                               f"{info.system}/{info.component} ({info.flavour}) and {heard}; choose the one to "
                               "fly with --target-system SYSID")

@@ -47,7 +47,7 @@ def test_refused_arming_raises_command_refused(tmp_path: Path) -> None:
 
     async def main() -> dict:
         peer_start = asyncio.ensure_future(start_peer(f"udpout:127.0.0.1:{port}", "--telemetry", "odometry",
-                                                      "--deny-arming", duration=12.0))
+                                                      "--deny-arming", duration=20.0))
         try:
             async with connect(f"udpin://127.0.0.1:{port}", config=FAST_CONNECT, quiet=True) as vehicle:
                 with pytest.raises(CommandRefused, match="refused to arm: MAV_RESULT_DENIED") as err:

@@ -10,6 +10,7 @@ import argparse
 import json
 import os
 import random
+import signal
 import socket
 import time
 
@@ -26,6 +27,10 @@ class _Buf:
 
 
 def main() -> int:
+    # a test's SIGINT ends the flood with a report even when started from a shell that ignores SIGINT
+    # (a background job: Python then keeps SIGINT ignored unless told otherwise)
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    signal.signal(signal.SIGTERM, signal.default_int_handler)
     ap = argparse.ArgumentParser()
     ap.add_argument("--port", type=int, required=True)
     ap.add_argument("--duration", type=float, default=3.0)
