@@ -9,14 +9,14 @@ from __future__ import annotations
 from quad_offboard.lazy import lazy_exports
 
 _EXPORTS = {
-    **dict.fromkeys(("LinkStats", "MavlinkConnection", "SourceStats", "Subscription"),
-                    "quad_offboard.link.connection"),
+    "MavlinkConnection": "quad_offboard.link.connection",
+    **dict.fromkeys(("LinkStats", "SourceStats", "Subscription"), "quad_offboard.link.stats"),
     **dict.fromkeys(("AutopilotInfo", "AutopilotSession", "CommandTimeout", "HeartbeatState", "LatencyStats",
                      "autopilot_flavour"), "quad_offboard.link.session"),
     **dict.fromkeys(("SourceAge", "TelemetrySample", "TelemetryState", "quaternion_to_euler"),
                     "quad_offboard.link.telemetry"),
     "TlogWriter": "quad_offboard.link.tlog",
-    **dict.fromkeys(("LinkError", "LinkUrl", "LinkUrlError", "parse_url"), "quad_offboard.link.transport"),
+    **dict.fromkeys(("LinkError", "LinkUrl", "LinkUrlError", "parse_url"), "quad_offboard.link.url"),
 }
 
 __all__ = sorted(_EXPORTS)
