@@ -13,8 +13,8 @@ _EXPORTS = {
     **dict.fromkeys(("LinkStats", "SourceStats", "Subscription"), "quad_offboard.link.stats"),
     **dict.fromkeys(("AutopilotInfo", "AutopilotSession", "CommandTimeout", "HeartbeatState", "LatencyStats",
                      "autopilot_flavour"), "quad_offboard.link.session"),
-    **dict.fromkeys(("SourceAge", "TelemetrySample", "TelemetryState", "quaternion_to_euler"),
-                    "quad_offboard.link.telemetry"),
+    "TelemetryState": "quad_offboard.link.telemetry",
+    **dict.fromkeys(("SourceAge", "TelemetrySample", "quaternion_to_euler"), "quad_offboard.link.samples"),
     "TlogWriter": "quad_offboard.link.tlog",
     **dict.fromkeys(("LinkError", "LinkUrl", "LinkUrlError", "parse_url"), "quad_offboard.link.url"),
 }

@@ -14,12 +14,12 @@ import logging
 import math
 import time
 from collections import Counter, deque
-from dataclasses import dataclass
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from quad_offboard.link.connection import MavlinkConnection, Message
+from quad_offboard.link.samples import SourceAge, TelemetrySample, _Attitude, _Position, quaternion_to_euler
 from quad_offboard.link.session import AutopilotSession
 from quad_offboard.vehicle import body_rates_to_euler_rates, rotation_matrix
 
@@ -37,69 +37,6 @@ LANDED_STATES = {
     mavlink.MAV_LANDED_STATE_TAKEOFF: "takeoff",
     mavlink.MAV_LANDED_STATE_LANDING: "landing",
 }
-
-
-@dataclass(frozen=True)
-class SourceAge:
-    """Age of a telemetry source: local monotonic seconds, and vehicle seconds (time_boot_ms)."""
-
-    local_s: float
-    vehicle_s: float
-
-
-@dataclass(frozen=True)
-class TelemetrySample:
-    """A state estimate: x_p (12,), the body rates it came with, and its time stamps."""
-
-    x_p: np.ndarray
-    body_rates: np.ndarray
-    time_boot_ms: int
-    position_time_boot_ms: int
-    attitude_time_boot_ms: int
-    time_local: float
-    #: the estimator's frame resets so far (ODOMETRY.reset_counter); None from sources that do not count
-    reset_counter: int | None = None
-
-    @property
-    def complete_tick(self) -> bool:
-        """Position and attitude carry the same vehicle time stamp."""
-        return self.position_time_boot_ms == self.attitude_time_boot_ms
-
-
-@dataclass(frozen=True)
-class _Position:
-    time_boot_ms: int
-    time_local: float
-    source: str
-    pos: np.ndarray
-    vel: np.ndarray
-    reset_counter: int | None = None
-
-
-@dataclass(frozen=True)
-class _Attitude:
-    time_boot_ms: int
-    time_local: float
-    source: str
-    euler: np.ndarray  # phi, theta, psi
-    body_rates: np.ndarray  # p, q, r
-
-
-def quaternion_to_euler(q_wxyz: np.ndarray | list[float]) -> np.ndarray:
-    """MAVLink quaternion [w, x, y, z] -> ZYX Euler [phi, theta, psi].
-
-    Written out in ``math`` (normalised first, the pitch argument clamped at the poles) rather than
-    with scipy's ``Rotation``: this runs for every attitude message, and scipy's object costs about
-    100 us a call against about 2 us here; the result equals ``Rotation.as_euler("ZYX")``."""
-    w, x, y, z = (float(v) for v in q_wxyz)
-    n = math.sqrt(w * w + x * x + y * y + z * z)
-    if not n > 0.0 or not math.isfinite(n):
-        return np.array([math.nan, math.nan, math.nan])
-    w, x, y, z = w / n, x / n, y / n, z / n
-    roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
-    pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
-    yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-    return np.array([roll, pitch, yaw])
 
 
 #: the messages that carry the state (each is taken only if newer than the last of its type)
