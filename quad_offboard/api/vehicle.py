@@ -39,7 +39,7 @@ from quad_offboard.api.peer import PeerTargets
 from quad_offboard.config import ConfigError
 from quad_offboard.scenario import InitialState, Scenario
 from quad_offboard.service.config import FlyConfig, load_fly_config
-from quad_offboard.service.runner import (
+from quad_offboard.service.result import (
     EXIT_CONFIG,
     EXIT_FAILSAFE,
     EXIT_HANDSHAKE,
@@ -47,10 +47,9 @@ from quad_offboard.service.runner import (
     EXIT_OK,
     EXIT_TAKEOVER,
     FlightResult,
-    FlightRunner,
-    FlyRequest,
-    install_signal_handlers,
 )
+from quad_offboard.service.runner import FlightRunner, FlyRequest
+from quad_offboard.service.signals import install_signal_handlers
 from quad_offboard.service.supervisor import check_state
 from quad_offboard.trajectories import N_DERIVS, Trajectory
 from quad_offboard.trajectories.targets import TargetGenerator, TargetLimits
@@ -155,6 +154,7 @@ class ApiRunner(FlightRunner):
         self.finish = asyncio.Event()
         self.takeoff_alt: float | None = None
         self._on_ground = False
+        self.loop.on_control_start = self._reference_from
 
     async def prepare(self) -> None:
         await super().prepare()
@@ -168,8 +168,8 @@ class ApiRunner(FlightRunner):
         """Wait for :meth:`Vehicle.takeoff`, then the runner's engagement (take-off from the ground to
         the requested altitude, PX4 in OFFBOARD or ArduPilot in GUIDED) with the generator at the point
         the loop takes over."""
-        await self._until_stop(self.go.wait())
-        if self.stop_event.is_set() or self.finish.is_set():  # handed back before any take-off
+        await self.flight.until_stop(self.go.wait())
+        if self.flight.stopping or self.finish.is_set():  # handed back before any take-off
             return
         x = self.telemetry.x_p
         assert x is not None and self.takeoff_alt is not None
@@ -183,17 +183,16 @@ class ApiRunner(FlightRunner):
         self.trajectory = self.generator
         await super().engage()
 
-    def _start_control(self, sample, k: int | None) -> None:
-        """Flight time 0: the reference starts at rest where the vehicle is (a take-off ends within
-        ``takeoff.tolerance_m`` of its point); :meth:`Vehicle.takeoff` then flies it to the point."""
-        super()._start_control(sample, k)
-        x = np.asarray(sample.x_p, float)
-        self.generator = TargetGenerator(x[0:3] - self.origin, yaw=self.heading_rad, limits=self.limits)
+    def _reference_from(self, x_local: np.ndarray) -> None:
+        """Flight time 0 (the loop's first controller tick, state *x_local*): the reference starts at rest
+        where the vehicle is (a take-off ends within ``takeoff.tolerance_m`` of its point);
+        :meth:`Vehicle.takeoff` then flies it to the point."""
+        self.generator = TargetGenerator(x_local[0:3] - self.origin, yaw=self.heading_rad, limits=self.limits)
         self.trajectory = self.generator
 
     async def fly(self) -> None:
         """The control phase lasts until the script hands the vehicle back (or a stop)."""
-        await self._until_stop(self.finish.wait())
+        await self.flight.until_stop(self.finish.wait())
 
 
 def _error_for(result: FlightResult) -> VehicleError:

@@ -119,7 +119,7 @@ def build_request(args: argparse.Namespace, url: str):
 def execute(req, json_path: str | None) -> int:
     """Fly *req*, print the figures, write the JSON; returns the exit code."""
     from quad_offboard.service.app import LinkOpenError, run_flight
-    from quad_offboard.service.runner import EXIT_LINK_LOST, result_json, write_json
+    from quad_offboard.service.result import EXIT_LINK_LOST, result_json, write_json
 
     try:
         result = run_flight(req)

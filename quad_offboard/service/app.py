@@ -15,13 +15,9 @@ from quad_offboard.link import MavlinkConnection
 from quad_offboard.link.session import AutopilotSession
 from quad_offboard.link.signing import key_id, load_key
 from quad_offboard.link.telemetry import TelemetryState
-from quad_offboard.service.runner import (
-    EXIT_LINK_LOST,
-    FlightResult,
-    FlightRunner,
-    FlyRequest,
-    install_signal_handlers,
-)
+from quad_offboard.service.result import EXIT_LINK_LOST, FlightResult
+from quad_offboard.service.runner import FlightRunner, FlyRequest
+from quad_offboard.service.signals import install_signal_handlers
 from quad_offboard.service.timing import precise_event_loop
 
 log = logging.getLogger("quad_offboard.service")

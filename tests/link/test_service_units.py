@@ -256,7 +256,7 @@ def test_stream_burst_leaves_out_switched_off_streams_and_due_is_cheap_between()
 
 
 def test_stop_message_never_claims_a_hand_back_it_did_not_command():
-    from quad_offboard.service.runner import stop_message
+    from quad_offboard.service.result import stop_message
     from quad_offboard.service.supervisor import Trigger
 
     q = Trigger("pilot", "key 'q' pressed", "land")
