@@ -9,6 +9,7 @@
 >>> run(main())                                                # doctest: +SKIP
 """
 
+from quad_offboard.api.connection import connect, fly_request, run
 from quad_offboard.api.errors import (
     CommandRefused,
     ConnectionFailed,
@@ -18,14 +19,8 @@ from quad_offboard.api.errors import (
     TargetRefused,
     VehicleError,
 )
-from quad_offboard.api.vehicle import (
-    CallableTrajectory,
-    ControllerState,
-    Vehicle,
-    VehicleState,
-    connect,
-    run,
-)
+from quad_offboard.api.trajectory import CallableTrajectory
+from quad_offboard.api.vehicle import ControllerState, Vehicle, VehicleState
 from quad_offboard.trajectories import (
     CircleReference,
     Figure8Reference,
@@ -36,5 +31,5 @@ from quad_offboard.trajectories.targets import TargetGenerator, TargetLimits
 __all__ = [
     "CallableTrajectory", "CircleReference", "CommandRefused", "ConnectionFailed", "ControllerState",
     "FailsafeError", "Figure8Reference", "Interrupted", "TakenOver", "TargetGenerator", "TargetLimits",
-    "TargetRefused", "Vehicle", "VehicleError", "VehicleState", "WaypointsReference", "connect", "run",
+    "TargetRefused", "Vehicle", "VehicleError", "VehicleState", "WaypointsReference", "connect", "fly_request", "run",
 ]

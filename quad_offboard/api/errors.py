@@ -11,6 +11,9 @@ class VehicleError(RuntimeError):
     def __init__(self, message: str, code: int = 1) -> None:
         super().__init__(message)
         self.code = code
+        #: the flight's :class:`~quad_offboard.service.result.FlightResult` when the flight ran (metrics,
+        #: timing, the hand-back), else None
+        self.result = None
 
 
 class ConnectionFailed(VehicleError):

@@ -1,12 +1,5 @@
-"""The async flight API: ``async with connect(url) as vehicle: await vehicle.takeoff(2.0) ...``.
-
-Underneath is the flight runner of ``quad-offboard fly`` (:class:`~quad_offboard.service.runner.FlightRunner`):
-the same link, handshake, fixed-rate loop (or lockstep), controller, safety supervisor, hand-back, logs
-and dashboard. :class:`ApiRunner` changes two things only: the take-off waits for
-:meth:`Vehicle.takeoff`, and the reference the controller tracks is a
-:class:`~quad_offboard.trajectories.targets.TargetGenerator` the script steers (targets, trajectories,
-hold) instead of a scenario's trajectory; the control phase lasts until :meth:`Vehicle.land` or the end
-of the ``async with`` block, which hand the vehicle back as ``fly`` does at the end of a scenario.
+"""The connected vehicle of the async flight API: its state, its controller's state, and the commands
+(take off, go to, follow, hold, land; or fly a whole scenario as ``fly`` does).
 
 Coordinates are the autopilot's local NED frame (metres, z down: z = -2 is 2 m above home), headings
 degrees clockwise from north, as MAVSDK's ``PositionNedYaw``.
@@ -15,13 +8,11 @@ degrees clockwise from north, as MAVSDK's ``PositionNedYaw``.
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import dataclasses
 import logging
 import math
-from collections.abc import AsyncIterator, Callable, Iterable, Mapping
+from collections.abc import AsyncIterator, Callable
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
@@ -36,9 +27,8 @@ from quad_offboard.api.errors import (
     VehicleError,
 )
 from quad_offboard.api.peer import PeerTargets
-from quad_offboard.config import ConfigError
-from quad_offboard.scenario import InitialState, Scenario
-from quad_offboard.service.config import FlyConfig, load_fly_config
+from quad_offboard.api.runners import ScenarioRunner, ScriptedRunner
+from quad_offboard.api.trajectory import as_trajectory
 from quad_offboard.service.result import (
     EXIT_CONFIG,
     EXIT_FAILSAFE,
@@ -48,10 +38,7 @@ from quad_offboard.service.result import (
     EXIT_TAKEOVER,
     FlightResult,
 )
-from quad_offboard.service.runner import FlightRunner, FlyRequest
-from quad_offboard.service.signals import install_signal_handlers
 from quad_offboard.service.supervisor import check_state
-from quad_offboard.trajectories import N_DERIVS, Trajectory
 from quad_offboard.trajectories.targets import TargetGenerator, TargetLimits
 
 log = logging.getLogger("quad_offboard.api")
@@ -91,110 +78,6 @@ class ControllerState:
     supervisor: str
 
 
-class CallableTrajectory(Trajectory):
-    """A user function ``f(t) -> (4, n)`` array-like as a trajectory: rows x, y, z (NED m), yaw (rad),
-    columns the value and its time derivatives 0..n-1 (n <= 5; missing orders are zero: give them up to
-    snap, or the reference input of eq. 24 misses their terms)."""
-
-    def __init__(self, fn: Callable[[float], Any]) -> None:
-        self.fn = fn
-
-    def _state(self, t: float) -> np.ndarray:
-        a = np.asarray(self.fn(float(t)), float)
-        if a.ndim == 1:
-            a = a[:, None]
-        if a.shape[0] != 4 or not 1 <= a.shape[1] <= N_DERIVS:
-            raise ValueError(f"a trajectory function must return a (4, n) array, n in 1..{N_DERIVS} (rows x, "
-                             f"y, z, yaw; columns value and derivatives), got shape {a.shape}")
-        out = np.zeros((4, N_DERIVS))
-        out[:, : a.shape[1]] = a
-        return out
-
-    def position_derivatives(self, t: float) -> np.ndarray:
-        return self._state(t)[0:3]
-
-    def heading_derivatives(self, t: float) -> np.ndarray:
-        return self._state(t)[3]
-
-    def derivatives(self, t: float) -> np.ndarray:
-        return self._state(t)[[2, 1, 0, 3]]
-
-
-def as_trajectory(trajectory: Any, heading_deg: float) -> tuple[Trajectory, float | None]:
-    """(trajectory, natural duration or None) of a bundled trajectory type (a reference dataclass such
-    as :class:`~quad_offboard.trajectories.Figure8Reference`, a ``{"type": ...}`` mapping), a built
-    :class:`Trajectory`, or a callable; headings not given default to *heading_deg*."""
-    if isinstance(trajectory, Trajectory):
-        return trajectory, None
-    spec = trajectory
-    if isinstance(trajectory, Mapping):
-        from quad_offboard.trajectories import parse_reference
-
-        spec = parse_reference(trajectory, "follow")
-    if hasattr(spec, "build") and dataclasses.is_dataclass(spec):
-        duration = getattr(spec, "period_s", None)
-        if hasattr(spec, "knot_times"):
-            duration = float(spec.knot_times()[-1])
-        return spec.build(heading_deg), (float(duration) if duration is not None else None)
-    if callable(trajectory):
-        return CallableTrajectory(trajectory), None
-    raise TypeError(f"follow: expected a trajectory type (e.g. Figure8Reference(...)), a {{'type': ...}} "
-                    f"mapping, a Trajectory or a callable, got {type(trajectory).__name__}")
-
-
-class ApiRunner(FlightRunner):
-    """The ``fly`` runner with the take-off on request and a live reference (module docstring)."""
-
-    def __init__(self, req: FlyRequest, conn, session, telemetry, limits: TargetLimits) -> None:
-        super().__init__(req, conn, session, telemetry)
-        self.limits = limits
-        self.generator: TargetGenerator | None = None
-        self.prepared = asyncio.Event()
-        self.go = asyncio.Event()
-        self.finish = asyncio.Event()
-        self.takeoff_alt: float | None = None
-        self._on_ground = False
-        self.loop.on_control_start = self._reference_from
-
-    async def prepare(self) -> None:
-        await super().prepare()
-        # until the script asks for the take-off the vehicle waits on the ground, disarmed: the safe
-        # setpoint streams (as before OFFBOARD in fly) and no take-off watchdog runs
-        self._on_ground = self.phase == "takeoff"
-        self.phase = "stream"
-        self.prepared.set()
-
-    async def engage(self) -> None:
-        """Wait for :meth:`Vehicle.takeoff`, then the runner's engagement (take-off from the ground to
-        the requested altitude, PX4 in OFFBOARD or ArduPilot in GUIDED) with the generator at the point
-        the loop takes over."""
-        await self.flight.until_stop(self.go.wait())
-        if self.flight.stopping or self.finish.is_set():  # handed back before any take-off
-            return
-        x = self.telemetry.x_p
-        assert x is not None and self.takeoff_alt is not None
-        if self._on_ground:
-            self.phase = "takeoff"
-            self.takeoff_target = np.array([float(x[0]), float(x[1]), -self.takeoff_alt])
-            start = self.takeoff_target
-        else:  # already flying: the loop takes over where the vehicle is
-            start = np.array(x[0:3], float)
-        self.generator = TargetGenerator(start, yaw=self.heading_rad, limits=self.limits)
-        self.trajectory = self.generator
-        await super().engage()
-
-    def _reference_from(self, x_local: np.ndarray) -> None:
-        """Flight time 0 (the loop's first controller tick, state *x_local*): the reference starts at rest
-        where the vehicle is (a take-off ends within ``takeoff.tolerance_m`` of its point);
-        :meth:`Vehicle.takeoff` then flies it to the point."""
-        self.generator = TargetGenerator(x_local[0:3] - self.origin, yaw=self.heading_rad, limits=self.limits)
-        self.trajectory = self.generator
-
-    async def fly(self) -> None:
-        """The control phase lasts until the script hands the vehicle back (or a stop)."""
-        await self.flight.until_stop(self.finish.wait())
-
-
 def _error_for(result: FlightResult) -> VehicleError:
     code, msg = result.exit_code, result.message
     if code == EXIT_LINK_LOST:
@@ -210,11 +93,18 @@ def _error_for(result: FlightResult) -> VehicleError:
     return VehicleError(msg, code)
 
 
+def error_for(result: FlightResult) -> VehicleError:
+    """The exception of a flight that did not end well, carrying its :class:`FlightResult` (``.result``)."""
+    err = _error_for(result)
+    err.result = result
+    return err
+
+
 class Vehicle:
     """A connected vehicle (from :func:`connect`). One flight per connection: take off, fly, land (or
     leave the ``async with`` block, which hands the vehicle back in hold, or lands after an exception)."""
 
-    def __init__(self, runner: ApiRunner, task: asyncio.Task, on_exit: str, on_error: str) -> None:
+    def __init__(self, runner: ScriptedRunner, task: asyncio.Task, on_exit: str, on_error: str) -> None:
         self._runner = runner
         self._task = task
         self.on_exit = on_exit
@@ -300,7 +190,7 @@ class Vehicle:
         if self._runner.stop_reason is not None or self._task.done():
             result = await asyncio.shield(self._task)
             self.result = result
-            raise _error_for(result) if result.exit_code != EXIT_OK or result.stopped_by else \
+            raise error_for(result) if result.exit_code != EXIT_OK or result.stopped_by else \
                 VehicleError(f"the flight has ended: {result.message}", result.exit_code)
 
     async def _wait(self, done: Callable[[], bool]) -> None:
@@ -441,6 +331,25 @@ class Vehicle:
         gen.stop()
         await self._until_settled(None, 0.0, 0.0)
 
+    async def fly_scenario(self) -> FlightResult:
+        """Fly the scenario given to :func:`connect` (``scenario=``) as ``quad-offboard fly`` does: engage
+        (from the ground: the climb to its start point; ArduPilot: the GUIDED take-off), its trajectory
+        from t = 0 (the first controller tick) for its duration on the scenario's timing (the fixed-rate
+        clock, or one tick per SITL tick in lockstep), then the hand-back of the fly config's
+        ``end_action`` (hold, or land and disarm). Returns the flight's result; raises the
+        :class:`VehicleError` of ``fly``'s exit code otherwise (its ``.result`` is the result)."""
+        r = self._runner
+        if not isinstance(r, ScenarioRunner):
+            raise VehicleError("fly_scenario(): connect with scenario=NAME to fly a scenario", EXIT_CONFIG)
+        if r.go.is_set():
+            raise VehicleError("fly_scenario() was already called on this connection", EXIT_CONFIG)
+        r.go.set()
+        result = await asyncio.shield(self._task)
+        self.result = result
+        if result.exit_code != EXIT_OK:
+            raise error_for(result)
+        return result
+
     async def land(self) -> FlightResult:
         """Hand the vehicle to the autopilot's land, confirmed, wait for touchdown and disarm (as
         ``fly --end land``). Returns the flight's result (metrics, timing)."""
@@ -456,7 +365,7 @@ class Vehicle:
         result = await asyncio.shield(self._task)
         self.result = result
         if result.exit_code != EXIT_OK:
-            raise _error_for(result)
+            raise error_for(result)
         return result
 
     async def _close(self, exc: BaseException | None) -> None:
@@ -472,133 +381,3 @@ class Vehicle:
         if not r.go.is_set():
             r.go.set()
         self.result = await asyncio.shield(self._task)
-
-
-def _config(config: str | Path | FlyConfig | None, **overrides: Any) -> FlyConfig:
-    cfg = config if isinstance(config, FlyConfig) else load_fly_config(config or "default")
-    try:
-        return dataclasses.replace(cfg, **{k: v for k, v in overrides.items() if v is not None})
-    except (TypeError, ValueError) as exc:
-        raise ConfigError(str(exc)) from exc
-
-
-@contextlib.asynccontextmanager
-async def connect(url: str, controller: str = "recommended", output: Literal["rates", "thrust-torque"] = "rates",
-                  autopilot: Literal["auto", "px4", "ardupilot"] = "auto", lockstep: bool = False,
-                  config: str | Path | FlyConfig | None = None, limits: TargetLimits | None = None,
-                  rate_hz: float | None = None, log_dir: str | Path | None = None, dashboard: bool = False,
-                  signing_key: str | Path | None = None, require_signing: bool = False,
-                  on_exit: Literal["hold", "land"] = "hold", on_error: Literal["hold", "land"] = "land",
-                  handle_signals: bool = True, quiet: bool = False, target_systems: Iterable[int] = (),
-                  target_link: str | None = None) -> AsyncIterator[Vehicle]:
-    """Connect to the autopilot at *url* (``udpin://127.0.0.1:14540``, ``tcp://...``, ``serial://...``),
-    wait for its heartbeat and state, design *controller* for *output*, and yield a :class:`Vehicle`.
-
-    *config* is a ``config/fly`` name, a YAML path or a :class:`FlyConfig` (limits, geofence, timeouts);
-    *limits* bound the reference's motion; *log_dir* gets ``flight.tlog``, ``controller_log.csv`` and
-    ``fly.log`` as with ``fly --log``. Leaving the block hands the vehicle back: *on_exit* normally,
-    *on_error* when the block raised. With *handle_signals* SIGINT / SIGTERM / SIGHUP land the vehicle
-    (then :class:`Interrupted` is raised in the script). Raises :class:`ConnectionFailed` when no
-    autopilot answers.
-
-    With *target_systems* (MAVLink system ids, e.g. ``(255,)`` for a ground station) the vehicle also
-    takes SET_POSITION_TARGET_LOCAL_NED addressed to the app (its system id, component 191) from those
-    systems, on the autopilot's link and on *target_link* (a second URL, e.g. ``udpin://127.0.0.1:14561``,
-    where a ground station sends directly); with *require_signing* only signed ones (:mod:`.peer`)."""
-    from quad_offboard.service.app import LinkOpenError, open_link, setup_logging, teardown_logging
-
-    cfg = _config(config, controller=controller, output=output, autopilot=autopilot, rate_hz=rate_hz,
-                  heading="current")
-    if rate_hz is not None and rate_hz > cfg.telemetry_hz:
-        cfg = dataclasses.replace(cfg, telemetry_hz=float(rate_hz))
-    for name, value in (("on_exit", on_exit), ("on_error", on_error)):
-        if value not in ("hold", "land"):
-            raise ConfigError(f"{name}: 'hold' or 'land', got {value!r}")
-    safety = cfg.safety
-    start_alt = min(safety.altitude_max_m - 0.5, max(2.5, safety.altitude_min_m + 1.0))
-    scenario = Scenario(name="api", description="flown by quad_offboard.api", spawn_altitude_m=0.0,
-                        initial_state=InitialState(position_m=(0.0, 0.0, -start_alt)))
-    req = FlyRequest(url=url, scenario=scenario, cfg=cfg, lockstep=lockstep, duration_s=math.inf,
-                     log_dir=Path(log_dir) if log_dir is not None else None, dashboard=dashboard,
-                     signing_key_file=Path(signing_key) if signing_key is not None else None,
-                     require_signing=require_signing)
-    handlers = setup_logging(req.log_dir, quiet_console=dashboard or quiet)
-    try:
-        try:
-            link = open_link(req)
-            conn, session, telemetry = await link.__aenter__()
-        except LinkOpenError as exc:
-            raise ConnectionFailed(str(exc), EXIT_LINK_LOST) from exc
-        try:
-            runner = ApiRunner(req, conn, session, telemetry, limits or TargetLimits())
-            remove_signals = install_signal_handlers(runner) if handle_signals else (lambda: None)
-            dash = None
-            task = asyncio.create_task(runner.run(), name="quad-offboard-flight")
-            vehicle = Vehicle(runner, task, on_exit, on_error)
-            peers = contextlib.AsyncExitStack()
-            try:
-                if tuple(target_systems):
-                    vehicle.peer_targets = await _listen_for_targets(peers, vehicle, req, conn, target_systems,
-                                                                     target_link)
-                if dashboard:
-                    from quad_offboard.service.dashboard_feed import open_dashboard
-                    dash = await open_dashboard(runner)
-                while not runner.prepared.is_set():
-                    if task.done():
-                        result = task.result()
-                        vehicle.result = result
-                        raise _error_for(result)
-                    await asyncio.sleep(POLL_S)
-                try:
-                    yield vehicle
-                except BaseException as exc:
-                    await vehicle._close(exc)
-                    raise
-                await vehicle._close(None)
-            finally:
-                if not task.done():  # an error before the script ran: still hand back and finish
-                    runner.finish.set()
-                    runner.go.set()
-                    with contextlib.suppress(Exception):
-                        vehicle.result = await asyncio.shield(task)
-                if dash is not None:
-                    with contextlib.suppress(Exception):
-                        await dash.__aexit__(None, None, None)
-                await peers.aclose()
-                remove_signals()
-        finally:
-            await link.__aexit__(None, None, None)
-    finally:
-        teardown_logging(handlers)
-
-
-async def _listen_for_targets(stack: contextlib.AsyncExitStack, vehicle: Vehicle, req: FlyRequest, conn,
-                              systems: Iterable[int], target_link: str | None) -> PeerTargets:
-    """Peer targets on the autopilot's link and on *target_link* (opened here, closed with *stack*)."""
-    from quad_offboard.link import MavlinkConnection
-    from quad_offboard.link.signing import load_key
-
-    handler = PeerTargets.of(vehicle.set_target, req.source_system, systems, req.require_signing)
-    stack.callback(conn.add_listener(lambda msg: handler.handle(conn, msg)))
-    if target_link is not None:
-        key = load_key(req.signing_key_file) if req.signing_key_file is not None else None
-        try:
-            link = await stack.enter_async_context(MavlinkConnection.open(
-                target_link, source_system=req.source_system, source_component=191, signing_key=key,
-                require_signing=req.require_signing))
-        except (OSError, ValueError) as exc:
-            raise ConnectionFailed(f"cannot open target_link {target_link}: {exc}", EXIT_LINK_LOST) from exc
-        stack.callback(link.add_listener(lambda msg: handler.handle(link, msg)))
-        log.info("targets from systems %s on %s and %s", sorted(handler.allowed_systems), req.url, target_link)
-    return handler
-
-
-def run(main: Any) -> Any:
-    """Run the coroutine *main* on the event loop ``fly`` uses (select()-based: microsecond timer
-    resolution, docs/fly.md "Real-time loop"); ``asyncio.run`` works too, with millisecond wake-ups."""
-    from quad_offboard.service.timing import precise_event_loop
-
-    if hasattr(asyncio, "Runner"):
-        with asyncio.Runner(loop_factory=precise_event_loop) as runner:
-            return runner.run(main)
-    return asyncio.run(main)

@@ -118,12 +118,12 @@ def build_request(args: argparse.Namespace, url: str):
 
 def execute(req, json_path: str | None) -> int:
     """Fly *req*, print the figures, write the JSON; returns the exit code."""
-    from quad_offboard.service.app import LinkOpenError, run_flight
+    from quad_offboard.api import ConnectionFailed, fly_request
     from quad_offboard.service.result import EXIT_LINK_LOST, result_json, write_json
 
     try:
-        result = run_flight(req)
-    except LinkOpenError as exc:
+        result = fly_request(req)  # connect, fly the scenario, hand back: through quad_offboard.api
+    except ConnectionFailed as exc:  # the link could not be opened (no result: nothing was flown)
         print(f"quad-offboard fly: {exc}", file=sys.stderr, flush=True)
         return EXIT_LINK_LOST
     print_summary(result, sys.stdout if json_path != "-" else sys.stderr)

@@ -1,9 +1,9 @@
-"""I/O edge of the service: logging, the link (connection + .tlog, session, telemetry), the runner,
-signal handlers and the dashboard, wired for one flight."""
+"""I/O edge of the service: logging (``fly.log``, stderr) and the link of one flight (connection +
+.tlog, signing, session, telemetry). ``fly`` and :mod:`quad_offboard.api` open flights through these
+(:func:`quad_offboard.api.connection.connect`)."""
 
 from __future__ import annotations
 
-import asyncio
 import contextlib
 import logging
 import sys
@@ -15,10 +15,7 @@ from quad_offboard.link import MavlinkConnection
 from quad_offboard.link.session import AutopilotSession
 from quad_offboard.link.signing import key_id, load_key
 from quad_offboard.link.telemetry import TelemetryState
-from quad_offboard.service.result import EXIT_LINK_LOST, FlightResult
-from quad_offboard.service.runner import FlightRunner, FlyRequest
-from quad_offboard.service.signals import install_signal_handlers
-from quad_offboard.service.timing import precise_event_loop
+from quad_offboard.service.runner import FlyRequest
 
 log = logging.getLogger("quad_offboard.service")
 
@@ -97,36 +94,3 @@ async def open_link(req: FlyRequest) -> AsyncIterator[tuple[MavlinkConnection, A
     finally:
         with contextlib.suppress(Exception):
             await conn_cm.__aexit__(None, None, None)
-
-
-async def fly_async(req: FlyRequest, controller_factory=None) -> FlightResult:
-    """Open the link, run one flight, close everything (the .tlog and logs are flushed on every exit)."""
-    async with open_link(req) as (conn, session, telemetry):
-        runner = FlightRunner(req, conn, session, telemetry, controller_factory)
-        remove_signals = install_signal_handlers(runner)
-        dash = None
-        try:
-            if req.dashboard:
-                from quad_offboard.service.dashboard_feed import open_dashboard
-                dash = await open_dashboard(runner)
-            return await runner.run()
-        finally:
-            if dash is not None:
-                with contextlib.suppress(Exception):
-                    await dash.__aexit__(None, None, None)
-            remove_signals()
-
-
-def run_flight(req: FlyRequest, controller_factory=None) -> FlightResult:
-    """Synchronous wrapper with logging set up; never leaves the event loop or the log open."""
-    handlers = setup_logging(req.log_dir, quiet_console=req.dashboard)
-    try:
-        if hasattr(asyncio, "Runner"):  # 3.11+: the loop on select(), microsecond timeouts (timing.py)
-            with asyncio.Runner(loop_factory=precise_event_loop) as runner:
-                return runner.run(fly_async(req, controller_factory))
-        return asyncio.run(fly_async(req, controller_factory))  # epoll: the clock spins longer instead
-    except TimeoutError as exc:  # a link-level timeout that escaped the runner
-        log.error("link timeout: %s", exc)
-        raise SystemExit(EXIT_LINK_LOST) from exc
-    finally:
-        teardown_logging(handlers)
