@@ -122,7 +122,7 @@ RESET = "estimator_resets:\n  - {t_s: 8.0, shift_m: [3.0, -2.0, 0.5], yaw_deg: 2
 
 @pytest.mark.slow
 def test_sitl_estimator_reset_mid_circle_is_flown_through(tmp_path):
-    from test_fly_e2e import assert_metrics_agree, simulate_metrics
+    from _fly_harness import assert_metrics_agree, simulate_metrics
 
     from quad_offboard.config import resolve_config
     from quad_offboard.scenario import load_scenario
