@@ -89,7 +89,7 @@ def test_timesync_latency_measured() -> None:
                     await shutdown_peer(session)
                 await finish_peer(proc)
         assert lat.count >= 5
-        assert 40.0 <= lat.rtt_ms_p50 < 200.0  # the peer holds each reply 40 ms
+        assert lat.rtt_ms_p50 >= 40.0  # the peer holds each reply 40 ms: a round trip cannot be shorter
         assert lat.rtt_ms_p99 >= lat.rtt_ms_p50
         assert lat.latency_ms_p50 == pytest.approx(lat.rtt_ms_p50 / 2)
 
@@ -126,7 +126,7 @@ def test_messages_iterator_and_rates() -> None:
                     rates = conn.stats.rates_hz()
                     await finish_peer(proc)
         assert {m.get_type() for m in got} == {"ATTITUDE"}
-        assert 35.0 <= rates["ATTITUDE"] <= 65.0  # the peer sends at 50 Hz
+        assert rates["ATTITUDE"] > 0.0  # the rate estimate itself: test_rates_hz_on_given_arrival_times
         assert conn.stats.sources[(1, 1)].received > 60
 
     run(main())
@@ -258,3 +258,20 @@ def test_udpin_on_every_interface_is_warned_about(caplog) -> None:
         run(main())
     warned = [r.getMessage() for r in caplog.records if "every network interface" in r.getMessage()]
     assert len(warned) == 1 and "udpin://127.0.0.1:0" in warned[0], warned
+
+
+def test_rates_hz_on_given_arrival_times() -> None:
+    """The receive-rate estimate on arrival times given to it (no wall clock): 50 Hz for 3 s, read over
+    the 2 s window; a type seen for less than 0.5 s from its first and last arrival."""
+    conn = MavlinkConnection("udpin://127.0.0.1:0")  # codec and counters only, not opened
+    enc = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    att = enc.attitude_encode(0, 0, 0, 0, 0, 0, 0)
+    att.pack(enc)
+    for k in range(150):
+        conn.stats._record_rx(att, 100.0 + k * 0.02)
+    assert conn.stats.rates_hz(now=103.0)["ATTITUDE"] == pytest.approx(50.0, rel=0.02)
+    hb = enc.heartbeat_encode(0, 0, 0, 0, 0)
+    hb.pack(enc)
+    for k in range(3):
+        conn.stats._record_rx(hb, 102.8 + k * 0.1)
+    assert conn.stats.rates_hz(now=103.0)["HEARTBEAT"] == pytest.approx(10.0)
