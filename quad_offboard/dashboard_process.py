@@ -49,6 +49,10 @@ def child_main(stream=None) -> int:
     from rich.live import Live
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    # drawing yields the cores to the flight and the SITL: on two cores it otherwise takes its 2-5 ms a
+    # frame from one of them
+    with contextlib.suppress(OSError):
+        os.nice(10)
     fd = (stream or sys.stdin.buffer).fileno()
     console = Console()
     buf = bytearray()
