@@ -1,34 +1,24 @@
-"""The SITL main loop: truth vehicle + internal flight controller + autopilot behind the MAVLink links.
+"""The SITL's wiring: truth vehicle + internal flight controller + autopilot behind the MAVLink links.
 
-One thread, one ``select`` loop, no asyncio: datagrams are handled as they arrive, and the simulation
-advances in control periods T of simulated time, kept as an integer number of microseconds.
+One thread, one ``select`` loop, no asyncio: datagrams are handled as they arrive (each by its handler
+in :data:`sitl.handlers.HANDLERS`), and the simulation advances in control periods T of simulated time,
+kept as an integer number of microseconds, in real time or in lockstep with its client
+(:mod:`sitl.schedulers`, docs/lockstep.md).
 
-* **Real time** (default): tick k is due at wall time ``start + k T / speed`` (a drift-free schedule:
-  the due time is computed from k, never accumulated), so ``--speed X`` free-runs X times faster than
-  the wall clock. If the loop falls more than 0.5 s behind (an overloaded machine), the schedule is
-  re-anchored and the overrun counted instead of bursting ticks.
-* **Lockstep** (``--lockstep``): time advances one period per valid setpoint from the controlling
-  client, see docs/lockstep.md for the contract implemented by :meth:`Sitl.run_lockstep`.
-
-Every tick: the autopilot observes the measurement and picks a setpoint; the flight controller turns
-it into a wrench; the truth vehicle integrates eq. 5 over T; then the streams due at the new time are
-sent. All MAVLink encoding and decoding is pymavlink's.
+Every tick (:meth:`Sitl.advance`): the autopilot observes the measurement and picks a setpoint; the
+flight controller turns it into a wrench; the truth vehicle integrates eq. 5 over T; then the streams due
+at the new time are built (:mod:`sitl.streams`) and sent. All MAVLink encoding and decoding is pymavlink's.
 """
 
 from __future__ import annotations
 
-import gc
 import logging
 import math
-import os
 import select
-import struct
 import time
-from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
-from pymavlink import mavftp_op
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from quad_offboard.link.signing import key_id, load_key
@@ -39,71 +29,15 @@ from sitl.blackbox import BlackBox, Sample
 from sitl.config import SitlConfig, check_period
 from sitl.endpoint import Link, Peer
 from sitl.flight_control import FlightController
+from sitl.handlers import HANDLERS
 from sitl.params import ParamTable, ardupilot_specs, px4_specs
+from sitl.schedulers import LockstepState, PacingStats, run_lockstep, run_realtime
+from sitl.statustext import StatusTextChunker
 from sitl.streams import BUILDERS, TICK_BURST, Snapshot, StreamScheduler, stream_rates_from_config
 from sitl.vehicle import TruthVehicle
 
 M = mavlink
 log = logging.getLogger("sitl")
-SETPOINT_TYPES = ("SET_ATTITUDE_TARGET", "SET_POSITION_TARGET_LOCAL_NED", "SET_ACTUATOR_CONTROL_TARGET")
-#: Re-anchor the real-time schedule when this far behind (s of wall time).
-MAX_LAG_S = 0.5
-#: At most one STATUSTEXT about rejected setpoints per this many wall seconds.
-REJECT_TEXT_INTERVAL_S = 1.0
-#: Lockstep: a stale setpoint of the controlling client repeats the tick burst at most this often (wall s).
-REPEAT_BURST_MIN_S = 0.01
-#: Ticks kept for the pacing percentile.
-PACING_WINDOW = 100_000
-#: COMMAND_INT frames whose x, y are latitude / longitude in degE7, and those of them with z above home
-GLOBAL_FRAMES = frozenset((M.MAV_FRAME_GLOBAL, M.MAV_FRAME_GLOBAL_RELATIVE_ALT, M.MAV_FRAME_GLOBAL_INT,
-                           M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT))
-RELATIVE_ALT_FRAMES = frozenset((M.MAV_FRAME_GLOBAL_RELATIVE_ALT, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT))
-FTP_ERR_FAIL = 1
-FTP_ERR_FILE_NOT_FOUND = 10
-
-
-def _freeze_gc() -> None:
-    """Start-up is over: move its objects out of the collector's sight (``gc.freeze``), so a full
-    collection in the loop walks only what the loop made (milliseconds otherwise: a late tick)."""
-    gc.collect()
-    gc.freeze()
-
-
-def _realtime_priority(priority: int) -> None:
-    """SCHED_FIFO at *priority* (0: leave the scheduling alone); a refusal is logged, not fatal."""
-    if priority <= 0:
-        return
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-        log.info("simulation loop SCHED_FIFO priority %d", priority)
-    except (AttributeError, OSError, ValueError) as exc:
-        log.warning("SCHED_FIFO priority %d refused (%s): ordinary scheduling", priority, exc)
-
-
-@dataclass
-class PacingStats:
-    """How well the real-time loop kept its schedule (lateness of tick starts, wall seconds; the
-    percentile is over the last :data:`PACING_WINDOW` ticks)."""
-
-    ticks: int = 0
-    late_sum_s: float = 0.0
-    late_max_s: float = 0.0
-    overruns: int = 0
-    recent: deque = field(default_factory=lambda: deque(maxlen=PACING_WINDOW))
-
-    def record(self, late_s: float) -> None:
-        self.ticks += 1
-        self.late_sum_s += late_s
-        self.late_max_s = max(self.late_max_s, late_s)
-        self.recent.append(late_s)
-
-    @property
-    def late_mean_s(self) -> float:
-        return self.late_sum_s / self.ticks if self.ticks else 0.0
-
-    @property
-    def late_p99_s(self) -> float:
-        return float(np.percentile(np.asarray(self.recent), 99)) if self.recent else 0.0
 
 
 @dataclass
@@ -113,17 +47,6 @@ class LinkState:
     link: Link
     streams: StreamScheduler
     bursts: bool = True
-
-
-@dataclass
-class LockstepState:
-    controller: tuple[str, tuple[str, int]] | None = None
-    controller_heard: float = 0.0
-    stale: int = 0
-    advances: int = 0
-    keepalive_due: float = 0.0
-    repeats: int = 0
-    repeated_at: float = -math.inf
 
 
 class Sitl:
@@ -189,11 +112,11 @@ class Sitl:
         self._prev_armed = False
         self.blackbox = BlackBox(self.period_us / 1e6)
         self._crash_logged = False
-        self._reject_text_at = -math.inf
-        self._status_id = 0
-        self._wall_start = time.monotonic()
-        self._hb_wall = -math.inf
-        self._tick_wall = self._wall_start
+        self.reject_text_at = -math.inf
+        self._chunker = StatusTextChunker()
+        self.wall_start = time.monotonic()
+        self.hb_wall = -math.inf
+        self.tick_wall = self.wall_start
         self._observe()
 
     # --- lifecycle ------------------------------------------------------------------------------------------
@@ -296,7 +219,7 @@ class Sitl:
         self.time_us += self.period_us
         ap.now = self.time_s
         self._snap = None
-        self._flush_autopilot()
+        self.flush_autopilot()
 
     def _check_engage(self) -> None:
         """Scenario t = 0: the first instant the vehicle is armed and in the offboard mode."""
@@ -337,7 +260,7 @@ class Sitl:
             if self.lockstep and ls.bursts and msg_id in TICK_BURST:
                 continue  # lockstep: sent with the tick burst instead
             if msg_id == M.MAVLINK_MSG_ID_HEARTBEAT:
-                self._hb_wall = time.monotonic()
+                self.hb_wall = time.monotonic()
             msg = self.build(ls.link, msg_id)
             if msg is not None:
                 out.append(msg)
@@ -361,25 +284,23 @@ class Sitl:
 
     def send_heartbeat(self) -> None:
         self._snap = None
-        self._hb_wall = time.monotonic()
+        self.hb_wall = time.monotonic()
         for ls in self.links:
             ls.link.send(self.build(ls.link, M.MAVLINK_MSG_ID_HEARTBEAT))
 
     def statustext(self, severity: int, text: str) -> None:
         """STATUSTEXT on every link (MAVLink 2 chunking for texts longer than 50 characters)."""
         log.log(logging.WARNING if severity <= M.MAV_SEVERITY_WARNING else logging.INFO, "%s", text)
-        data = text.encode("utf-8", "replace")
-        chunks = [data[i:i + 50] for i in range(0, len(data), 50)] or [b""]
-        if len(chunks) > 1:
-            self._status_id = self._status_id % 65535 + 1
-            if len(chunks[-1]) == 50:
-                chunks.append(b"")
-        sid = self._status_id if len(chunks) > 1 else 0
+        sid, chunks = self._chunker.chunk(text)
         for ls in self.links:
             for i, c in enumerate(chunks):
                 ls.link.send(ls.link.mav.statustext_encode(severity, c, sid, i))
 
-    def _flush_autopilot(self) -> None:
+    def invalidate(self) -> None:
+        """The autopilot's state changed outside a tick (a command): the next message rebuilds the snapshot."""
+        self._snap = None
+
+    def flush_autopilot(self) -> None:
         ap = self.autopilot
         while ap.messages:
             sev, text = ap.messages.pop(0)
@@ -408,7 +329,7 @@ class Sitl:
             self.params.set_internal("bad_frames", sum(s.link.stats.bad_frames for s in self.links))
             if link.signing is not None and link.signing.rejected_ids:
                 self._report_signing(link, now)
-        self._flush_autopilot()
+        self.flush_autopilot()
 
     def _report_signing(self, link: Link, now: float) -> None:
         """Say why frames were rejected by signing: a log line per (reason, message) as it happens, a
@@ -424,312 +345,38 @@ class Sitl:
                 self.statustext(M.MAV_SEVERITY_WARNING, f"Signing: {name} rejected, {reason}")
         st.rejected_ids.clear()
 
-    def _for_us(self, target_system: int, target_component: int) -> bool:
+    def for_us(self, target_system: int, target_component: int) -> bool:
         return target_system in (0, self.cfg.system_id) and target_component in (0, self.cfg.component_id)
 
     def handle(self, ls: LinkState, msg: mavlink.MAVLink_message, peer: Peer) -> None:
-        t = msg.get_type()
-        link = ls.link
-        if self.lockstep and self.ls.controller == (link.name, peer.addr):
+        """One incoming message, to its handler in :data:`sitl.handlers.HANDLERS` (others are dropped)."""
+        if self.lockstep and self.ls.controller == (ls.link.name, peer.addr):
             self.ls.controller_heard = time.monotonic()
-        if t in SETPOINT_TYPES:
-            self._on_setpoint(ls, msg, peer)
-        elif t in ("COMMAND_LONG", "COMMAND_INT"):
-            self._on_command(ls, msg, peer)
-        elif t == "SET_MODE":
-            if msg.target_system == self.cfg.system_id:
-                res = self.autopilot.request_mode(int(msg.custom_mode))
-                if res.text:
-                    self.statustext(M.MAV_SEVERITY_WARNING, res.text)
-        elif t == "PARAM_REQUEST_LIST":
-            if self._for_us(msg.target_system, msg.target_component):
-                for i in range(len(self.params)):
-                    link.send(self._param_value(link, self.params.name_at(i)), to=peer)
-        elif t == "PARAM_REQUEST_READ":
-            if self._for_us(msg.target_system, msg.target_component):
-                name = self.params.name_at(msg.param_index) if msg.param_index >= 0 else msg.param_id
-                if name is not None and self.params.index_of(name) is not None:
-                    link.send(self._param_value(link, name), to=peer)
-        elif t == "PARAM_SET":
-            if self._for_us(msg.target_system, msg.target_component):
-                self._on_param_set(msg)
-        elif t == "TIMESYNC":
-            if msg.tc1 == 0:
-                link.send(link.mav.timesync_encode(self.clock_ns(), msg.ts1), to=peer)
-        elif t == "PING":
-            if msg.target_system == 0:
-                link.send(link.mav.ping_encode(msg.time_usec, msg.seq, msg.get_srcSystem(),
-                                               msg.get_srcComponent()), to=peer)
-        elif t == "FILE_TRANSFER_PROTOCOL":
-            if self._for_us(msg.target_system, msg.target_component):
-                self._on_ftp(link, msg, peer)
-        elif t == "MISSION_REQUEST_LIST":
-            if self._for_us(msg.target_system, msg.target_component):
-                link.send(link.mav.mission_count_encode(msg.get_srcSystem(), msg.get_srcComponent(), 0,
-                                                        getattr(msg, "mission_type", 0)), to=peer)
-        elif t in ("MISSION_COUNT", "MISSION_CLEAR_ALL"):
-            # no missions: clearing the (empty) plan is accepted, an upload refused at once (not left to
-            # time out), so MAVSDK's mission / mission_raw report an error instead of hanging
-            if self._for_us(msg.target_system, msg.target_component):
-                result = M.MAV_MISSION_ACCEPTED if t == "MISSION_CLEAR_ALL" or msg.count == 0 \
-                    else M.MAV_MISSION_UNSUPPORTED
-                link.send(link.mav.mission_ack_encode(msg.get_srcSystem(), msg.get_srcComponent(), result,
-                                                      getattr(msg, "mission_type", 0)), to=peer)
+        handler = HANDLERS.get(msg.get_type())
+        if handler is not None:
+            handler(self, ls, msg, peer)
 
     def clock_ns(self) -> int:
         """Simulated time for TIMESYNC: the tick time in lockstep, the running clock in real time."""
         if self.lockstep:
             return self.time_us * 1000
-        since_tick = min(max(time.monotonic() - self._tick_wall, 0.0) * self.cfg.speed, self.period_us / 1e6)
+        since_tick = min(max(time.monotonic() - self.tick_wall, 0.0) * self.cfg.speed, self.period_us / 1e6)
         return self.time_us * 1000 + int(since_tick * 1e9)
-
-    def _param_value(self, link: Link, name: str) -> mavlink.MAVLink_message:
-        p = self.params
-        return link.mav.param_value_encode(name.encode(), p.encode_value(name), p.param_type(name), len(p),
-                                           p.index_of(name))
-
-    def _on_param_set(self, msg) -> None:
-        name = msg.param_id
-        if self.params.index_of(name) is None:
-            self.statustext(M.MAV_SEVERITY_WARNING, f"PARAM_SET: unknown parameter {name}")
-            return
-        err = self.params.set(name, self.params.decode_value(name, msg.param_value, msg.param_type))
-        if err:
-            self.statustext(M.MAV_SEVERITY_WARNING, f"PARAM_SET refused: {err}")
-        else:
-            log.info("param %s = %g", name, self.params.value(name))
-        for ls in self.links:  # like PX4: the (new or unchanged) value goes to everyone
-            ls.link.send(self._param_value(ls.link, name))
-
-    def _on_ftp(self, link: Link, msg, peer: Peer) -> None:
-        """MAVLink FTP is not offered: NAK every request (so MAVProxy falls back to PARAM at once);
-        resetting or terminating sessions is acknowledged."""
-        payload = bytes(msg.payload)
-        seq, session, opcode, _size, _req, _burst, _pad, _off = struct.unpack("<HBBBBBBI", payload[:12])
-        if opcode in (mavftp_op.OP_TerminateSession, mavftp_op.OP_ResetSessions):
-            op = mavftp_op.FTP_OP((seq + 1) % 65536, session, mavftp_op.OP_Ack, 0, opcode, 0, 0, None)
-        else:
-            err = FTP_ERR_FILE_NOT_FOUND if opcode in (mavftp_op.OP_OpenFileRO, mavftp_op.OP_ListDirectory,
-                                                       mavftp_op.OP_OpenFileWO, mavftp_op.OP_CalcFileCRC32,
-                                                       mavftp_op.OP_RemoveFile) else FTP_ERR_FAIL
-            op = mavftp_op.FTP_OP((seq + 1) % 65536, session, mavftp_op.OP_Nack, 1, opcode, 0, 0,
-                                  bytearray([err]))
-        data = bytes(op.pack())
-        data = data + bytes(251 - len(data))
-        link.send(link.mav.file_transfer_protocol_encode(0, msg.get_srcSystem(), msg.get_srcComponent(),
-                                                         list(data)), to=peer)
-
-    def _on_command(self, ls: LinkState, msg, peer: Peer) -> None:
-        if not self._for_us(msg.target_system, msg.target_component):
-            return  # commands for another target get no ACK
-        link = ls.link
-        cmd = int(msg.command)
-        if msg.get_type() == "COMMAND_LONG":
-            p = [msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7]
-        else:
-            p = [msg.param1, msg.param2, msg.param3, msg.param4, float(msg.x), float(msg.y), msg.z]
-            if msg.frame in GLOBAL_FRAMES:  # x, y are degE7; relative frames: z above home
-                p[4], p[5] = p[4] * 1e-7, p[5] * 1e-7
-                if msg.frame in RELATIVE_ALT_FRAMES:
-                    p[6] = p[6] + self.home.alt_m
-        send: tuple[int, ...] = ()
-        text = None
-        reboot = 0
-        if cmd == M.MAV_CMD_SET_MESSAGE_INTERVAL:
-            ok = math.isfinite(p[0]) and math.isfinite(p[1]) and \
-                ls.streams.set_interval(int(p[0]), p[1], self.time_us)
-            result = M.MAV_RESULT_ACCEPTED if ok else M.MAV_RESULT_DENIED
-            if not ok:
-                text = f"SET_MESSAGE_INTERVAL: message {p[0]:g} is not a stream of this SITL"
-        elif cmd == M.MAV_CMD_GET_MESSAGE_INTERVAL:
-            result = M.MAV_RESULT_ACCEPTED
-        elif cmd == M.MAV_CMD_REQUEST_MESSAGE:
-            mid = int(p[0]) if math.isfinite(p[0]) else -1
-            if mid == M.MAVLINK_MSG_ID_AUTOPILOT_VERSION or mid in BUILDERS:
-                result, send = M.MAV_RESULT_ACCEPTED, (mid,)
-            else:
-                result = M.MAV_RESULT_UNSUPPORTED
-        elif cmd == M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
-            result, send = M.MAV_RESULT_ACCEPTED, (M.MAVLINK_MSG_ID_AUTOPILOT_VERSION,)
-        elif cmd == M.MAV_CMD_GET_HOME_POSITION:
-            result, send = M.MAV_RESULT_ACCEPTED, (M.MAVLINK_MSG_ID_HOME_POSITION,)
-        elif cmd == M.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN:
-            what = int(p[0]) if math.isfinite(p[0]) else -1
-            if what == 0:
-                result = M.MAV_RESULT_ACCEPTED  # "do nothing for the autopilot"
-            elif what not in (1, 2):
-                result, text = M.MAV_RESULT_UNSUPPORTED, f"Reboot: param1 {p[0]:g} not supported (1 reboot, 2 shutdown)"
-            elif self.autopilot.armed:
-                result, text = M.MAV_RESULT_DENIED, "Reboot denied: vehicle armed, disarm first"
-            else:
-                result = M.MAV_RESULT_ACCEPTED
-                reboot = what
-        else:
-            res = self.autopilot.handle_command(cmd, p)
-            result, send, text = res.result, res.send, res.text
-        link.send(link.mav.command_ack_encode(cmd, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()),
-                  to=peer)
-        if cmd == M.MAV_CMD_GET_MESSAGE_INTERVAL:
-            mid = int(p[0]) if math.isfinite(p[0]) else 0
-            link.send(link.mav.message_interval_encode(mid, ls.streams.interval_us(mid)), to=peer)
-        self._snap = None
-        for mid in send:
-            m = self.build(link, mid)
-            if m is not None:
-                link.send(m, to=peer)
-        if text:
-            self.statustext(M.MAV_SEVERITY_WARNING, text)
-        self._flush_autopilot()
-        if reboot == 1:
-            self.statustext(M.MAV_SEVERITY_INFO, "Rebooting: vehicle reset to its start")
-            self.reboot()
-            self.send_heartbeat()
-        elif reboot == 2:
-            self.statustext(M.MAV_SEVERITY_INFO, "Shutting down")
-            log.info("shutdown commanded by %s:%d", *peer.addr)
-            self.running = False
-
-    def _on_setpoint(self, ls: LinkState, msg, peer: Peer) -> None:
-        if not self._for_us(msg.target_system, msg.target_component):
-            return
-        key = (ls.link.name, peer.addr)
-        if self.lockstep:
-            st = self.ls
-            now = time.monotonic()
-            if st.controller is not None and st.controller != key and now - st.controller_heard > \
-                    self.cfg.lockstep.release_s:
-                log.info("lockstep: controlling client %s released (silent)", st.controller)
-                st.controller = None
-            if st.controller is not None and st.controller != key:
-                self._stale()
-                return
-            stamp = msg.time_usec if msg.get_type() == "SET_ACTUATOR_CONTROL_TARGET" else msg.time_boot_ms
-            in_us = msg.get_type() == "SET_ACTUATOR_CONTROL_TARGET"
-            current = self.time_us if in_us else self.time_us // 1000
-            if 0 < stamp < current:
-                self._stale()
-                if st.controller == key:
-                    self._repeat_burst(ls)
-                return
-        self.autopilot.now = self.time_s
-        res = self.autopilot.handle_setpoint(msg)
-        if res.ignored:
-            return
-        if res.error:
-            self._rejected(res.error)
-            return
-        if self.lockstep:
-            st = self.ls
-            if st.controller is None:
-                st.controller = key
-                st.controller_heard = time.monotonic()
-                log.info("lockstep: controlling client is %s on link %s", peer.addr, ls.link.name)
-                for other in self.links:
-                    other.bursts = other is ls
-            self.advance()
-            st.advances += 1
-            self.send_due_streams(with_burst=True)
-            st.keepalive_due = time.monotonic() + self.cfg.lockstep.keepalive_s
-
-    def _repeat_burst(self, ls: LinkState) -> None:
-        """The controlling client answered an older tick again: tick burst k was lost on its way (or the
-        client repeats itself to find out). Send burst k again at once, instead of leaving the flight to
-        the 1 s keep-alive; at most every :data:`REPEAT_BURST_MIN_S` of wall time."""
-        now = time.monotonic()
-        if now - self.ls.repeated_at >= REPEAT_BURST_MIN_S:
-            self.ls.repeated_at = now
-            self.ls.repeats += 1
-            self.send_burst([ls])
-
-    def _stale(self) -> None:
-        self.ls.stale += 1
-        self.params.set_internal("stale_setpoints", self.ls.stale)
-
-    def _rejected(self, reason: str) -> None:
-        now = time.monotonic()
-        if now - self._reject_text_at >= REJECT_TEXT_INTERVAL_S:
-            self._reject_text_at = now
-            self.statustext(M.MAV_SEVERITY_WARNING,
-                            f"Setpoint rejected ({self.autopilot.rejected} so far): {reason}")
 
     # --- main loops -----------------------------------------------------------------------------------
 
     def run(self, duration_s: float | None = None) -> None:
         """Serve until :attr:`running` is cleared (or *duration_s* of simulated time has passed)."""
         try:
-            if self.lockstep:
-                self.run_lockstep(duration_s)
-            else:
-                self.run_realtime(duration_s)
+            (run_lockstep if self.lockstep else run_realtime)(self, duration_s)
         finally:
             self.close()
-
-    def run_realtime(self, duration_s: float | None = None) -> None:
-        """Tick k at ``start + k T / speed``; between ticks the loop sleeps in ``select`` until the next
-        tick is due or a datagram arrives (microsecond timeouts: no spinning, no busy loop)."""
-        period_wall = self.period_us / 1e6 / self.cfg.speed
-        self.send_heartbeat()
-        end_us = None if duration_s is None else int(round(duration_s * 1e6))
-        # tick 0 before the schedule is anchored: the first call of the compiled paths may compile or load
-        # them (tens of ms), which would otherwise count as lateness and be caught up in a burst
-        self.advance()
-        self.send_due_streams()
-        _freeze_gc()
-        _realtime_priority(self.cfg.rt_priority)  # after the first tick: compiling stays ordinary
-        start = time.monotonic() - period_wall
-        self._wall_start = self._tick_wall = start
-        k = 1
-        while self.running and (end_us is None or self.time_us < end_us):
-            due = start + k * period_wall
-            now = time.monotonic()
-            if now >= due:
-                late = now - due
-                if late > MAX_LAG_S:
-                    self.pacing.overruns += 1
-                    log.warning("real-time loop %.2f s behind schedule: re-anchoring (overrun %d)", late,
-                                self.pacing.overruns)
-                    start = now - k * period_wall
-                    late = 0.0
-                self.pacing.record(late)
-                self.advance()
-                self._tick_wall = time.monotonic()
-                self.send_due_streams()
-                k += 1
-                if self._tick_wall >= start + k * period_wall:
-                    self.poll(0.0)  # behind: serve the sockets between back-to-back ticks
-                continue
-            self.poll(min(due - now, 0.1))
-
-    def run_lockstep(self, duration_s: float | None = None) -> None:
-        st = self.ls
-        end_us = None if duration_s is None else int(round(duration_s * 1e6))
-        _freeze_gc()
-        _realtime_priority(self.cfg.rt_priority)
-        self.send_heartbeat()
-        self.send_due_streams(with_burst=True)
-        st.keepalive_due = time.monotonic() + self.cfg.lockstep.keepalive_s
-        while self.running:
-            if end_us is not None and self.time_us >= end_us:
-                break
-            now = time.monotonic()
-            if now >= st.keepalive_due:
-                self.send_heartbeat()
-                self.send_burst()
-                st.keepalive_due = now + self.cfg.lockstep.keepalive_s
-                if st.controller is not None and now - st.controller_heard > self.cfg.lockstep.release_s:
-                    log.info("lockstep: controlling client %s released (silent)", st.controller)
-                    st.controller = None
-                    for ls in self.links:
-                        ls.bursts = True
-            elif now - self._hb_wall >= self.cfg.lockstep.keepalive_s:
-                self.send_heartbeat()  # a slow client (e.g. 20 Hz setpoints) must not lose the vehicle
-            self.poll(min(st.keepalive_due - now, self._hb_wall + self.cfg.lockstep.keepalive_s - now, 0.2))
 
     def summary(self) -> str:
         rx = sum(s.link.stats.rx_messages for s in self.links)
         tx = sum(s.link.stats.tx_messages for s in self.links)
         bad = sum(s.link.stats.bad_frames for s in self.links)
-        wall = time.monotonic() - self._wall_start
+        wall = time.monotonic() - self.wall_start
         text = (f"sim {self.time_s:.3f} s in {wall:.3f} s wall; rx {rx} tx {tx} bad frames {bad}; "
                 f"rejected setpoints {self.autopilot.rejected}")
         if self.lockstep:
