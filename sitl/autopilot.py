@@ -1,19 +1,13 @@
 """Autopilot emulation: modes, arming, commands, offboard proof of life and failsafe, PX4 or ArduPilot.
 
 The :class:`Autopilot` is a state machine on simulated time. It never touches sockets: the runner
-hands it decoded commands and setpoints and sends what it says (ACKs, heartbeats, STATUSTEXTs).
+hands it decoded commands and setpoint messages and sends what it says (ACKs, heartbeats, STATUSTEXTs).
 Every control period it picks the setpoint (:mod:`sitl.setpoints`) the internal flight controller
 flies: the client's last valid offboard setpoint in OFFBOARD / GUIDED(_NOGPS), or its own HOLD,
 TAKEOFF, LAND and RTL built on the internal position controller, so a failsafe really brings the
-vehicle down.
-
-PX4 flavour (1.14): custom_mode = main << 16 | sub << 24; OFFBOARD is entered only with a live
-setpoint stream while armed (mode changes are free while disarmed); after COM_OF_LOSS_T without a
-valid setpoint it fails safe to HOLD (system_status CRITICAL), and after COM_FAIL_ACT_T of hold it
-takes the COM_OBL_RC_ACT action (default Land); landed -> auto-disarm after COM_DISARM_LAND.
-ArduPilot flavour (Copter 4.5): custom_mode = mode number; SET_ATTITUDE_TARGET in GUIDED and
-GUIDED_NOGPS, SET_POSITION_TARGET_LOCAL_NED in GUIDED; after GUID_TIMEOUT without an attitude
-target it levels and holds (Copter's behaviour), staying in the mode.
+vehicle down. What differs between PX4 and ArduPilot (modes, mode numbers, arming rules, take-off,
+failsafe, which mode takes which setpoint) is the :class:`~sitl.flavours.Flavour` object's; reading the
+setpoint messages is :mod:`sitl.decoding`'s.
 """
 
 from __future__ import annotations
@@ -26,9 +20,10 @@ from typing import Literal
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from sitl import decoding
+from sitl.flavours import FLAVOURS, CommandResult, Flavour, ModeInfo, ModeKind, px4_custom_mode
 from sitl.params import ParamTable
 from sitl.setpoints import (
-    ActuatorSetpoint,
     AttitudeSetpoint,
     IdleSetpoint,
     LandSetpoint,
@@ -43,60 +38,8 @@ log = logging.getLogger(__name__)
 
 M = mavlink
 ARM_FORCE_MAGIC = 21196
-#: SET_ATTITUDE_TARGET type_mask bit 5 (ATTITUDE_TARGET_TYPEMASK_THRUST_BODY_SET, not in every dialect)
-THRUST_BODY_SET = 32
-ModeKind = Literal["offboard", "guided", "guided_nogps", "hold", "takeoff", "land", "rtl", "manual"]
-
-
-@dataclass(frozen=True)
-class ModeInfo:
-    """A flight mode: its name, its heartbeat custom_mode and what the autopilot does in it."""
-
-    name: str
-    custom_mode: int
-    kind: ModeKind
-
-
-def px4_custom_mode(main: int, sub: int = 0) -> int:
-    """PX4's custom_mode layout: main << 16 | sub << 24."""
-    return (main << 16) | (sub << 24)
-
-
-PX4_MODES: tuple[ModeInfo, ...] = (
-    ModeInfo("MANUAL", px4_custom_mode(1), "manual"),
-    ModeInfo("ALTCTL", px4_custom_mode(2), "hold"),
-    ModeInfo("POSCTL", px4_custom_mode(3), "hold"),
-    ModeInfo("AUTO.TAKEOFF", px4_custom_mode(4, 2), "takeoff"),
-    ModeInfo("AUTO.LOITER", px4_custom_mode(4, 3), "hold"),
-    ModeInfo("AUTO.RTL", px4_custom_mode(4, 5), "rtl"),
-    ModeInfo("AUTO.LAND", px4_custom_mode(4, 6), "land"),
-    ModeInfo("ACRO", px4_custom_mode(5), "manual"),
-    ModeInfo("OFFBOARD", px4_custom_mode(6), "offboard"),
-    ModeInfo("STABILIZED", px4_custom_mode(7), "manual"),
-)
-ARDUPILOT_MODES: tuple[ModeInfo, ...] = (
-    ModeInfo("STABILIZE", 0, "manual"),
-    ModeInfo("ALT_HOLD", 2, "hold"),
-    ModeInfo("GUIDED", 4, "guided"),
-    ModeInfo("LOITER", 5, "hold"),
-    ModeInfo("RTL", 6, "rtl"),
-    ModeInfo("LAND", 9, "land"),
-    ModeInfo("POSHOLD", 16, "hold"),
-    ModeInfo("BRAKE", 17, "hold"),
-    ModeInfo("GUIDED_NOGPS", 20, "guided_nogps"),
-)
-PX4_VERSION = (1 << 24) | (14 << 16) | (0 << 8) | M.FIRMWARE_VERSION_TYPE_OFFICIAL
-ARDUPILOT_VERSION = (4 << 24) | (5 << 16) | (0 << 8) | M.FIRMWARE_VERSION_TYPE_OFFICIAL
-
-
-@dataclass(frozen=True)
-class CommandResult:
-    """What to answer a command with: the MAV_RESULT, messages to send to the requester after the
-    ACK (by id), and an optional STATUSTEXT explaining a refusal."""
-
-    result: int
-    send: tuple[int, ...] = ()
-    text: str | None = None
+__all__ = ["ARM_FORCE_MAGIC", "Autopilot", "CommandResult", "ModeInfo", "ModeKind", "SetpointResult",
+           "px4_custom_mode"]
 
 
 @dataclass(frozen=True)
@@ -120,27 +63,22 @@ BATTERY_DRAIN_S = 60.0
 BATTERY_MIN = 0.5
 
 
-def _finite_all(values) -> bool:
-    return all(math.isfinite(float(v)) for v in values)
-
-
 class Autopilot:
     """PX4 / ArduPilot-like mode logic on simulated time (seconds)."""
 
-    def __init__(self, flavour: Literal["px4", "ardupilot"], params: ParamTable, home: HomeConfig,
+    def __init__(self, flavour: Literal["px4", "ardupilot"] | Flavour, params: ParamTable, home: HomeConfig,
                  system_id: int = 1, component_id: int = 1) -> None:
-        self.flavour = flavour
+        self.flavour: Flavour = FLAVOURS[flavour] if isinstance(flavour, str) else flavour
         self.params = params
         self.home = home
         self.system_id = system_id
         self.component_id = component_id
-        self.modes = PX4_MODES if flavour == "px4" else ARDUPILOT_MODES
-        self._by_custom = {m.custom_mode: m for m in self.modes}
-        self.autopilot_type = M.MAV_AUTOPILOT_PX4 if flavour == "px4" else M.MAV_AUTOPILOT_ARDUPILOTMEGA
+        self.modes = self.flavour.modes
+        self.autopilot_type = self.flavour.autopilot_type
         self.mav_type = M.MAV_TYPE_QUADROTOR
         self.armed = False
-        self.mode = self.mode_named("AUTO.LOITER" if flavour == "px4" else "LOITER")
-        #: PX4: the last mode asked for that does not prevent arming (not LAND, RTL, TAKEOFF); a
+        self.mode = self.mode_named(self.flavour.boot_mode)
+        #: the last mode asked for that does not prevent arming (not LAND, RTL, TAKEOFF); a
         #: disarm in LAND/RTL/TAKEOFF returns to it, as PX4's user mode intention does
         self._after_disarm = self.mode
         #: simulated battery state of charge 0..1 (PX4 SITL's battery simulator: drains while armed
@@ -165,7 +103,7 @@ class Autopilot:
         # built-in mode targets
         self._hold: PositionSetpoint | None = None
         self._takeoff: PositionSetpoint | None = None
-        self._takeoff_alt: float | None = None
+        self.takeoff_alt: float | None = None
         self._rtl_landing = False
         self._land: LandSetpoint | None = None
         self._meas: Measurement | None = None
@@ -180,10 +118,7 @@ class Autopilot:
     # --- modes --------------------------------------------------------------------------------------------
 
     def mode_named(self, name: str) -> ModeInfo:
-        for m in self.modes:
-            if m.name == name:
-                return m
-        raise KeyError(name)
+        return self.flavour.mode_named(name)
 
     @property
     def in_offboard(self) -> bool:
@@ -196,17 +131,17 @@ class Autopilot:
         return self.setpoint_time is not None and \
             now - self.setpoint_time <= self.params.get("offboard_loss_timeout_s")
 
-    def _say(self, severity: int, text: str) -> None:
+    def say(self, severity: int, text: str) -> None:
         self.messages.append((severity, text))
 
-    def _enter(self, mode: ModeInfo, reason: str | None = None) -> None:
+    def enter(self, mode: ModeInfo, reason: str | None = None) -> None:
         if mode != self.mode:
             log.info("mode %s -> %s at sim t=%.2f s%s", self.mode.name, mode.name, self.now,
                      f" ({reason})" if reason else "")
             self.mode = mode
             self.heartbeat_due = True
             if reason:
-                self._say(M.MAV_SEVERITY_INFO, f"{mode.name}: {reason}")
+                self.say(M.MAV_SEVERITY_INFO, f"{mode.name}: {reason}")
         self._hold = None
         self._takeoff = None
         self._land = None
@@ -218,14 +153,14 @@ class Autopilot:
 
     def request_mode(self, custom_mode: int) -> CommandResult:
         """A mode change asked for by a client (DO_SET_MODE or SET_MODE)."""
-        mode = self._by_custom.get(custom_mode)
+        mode = self.flavour.by_custom.get(custom_mode)
         if mode is None:
-            return CommandResult(M.MAV_RESULT_DENIED, text=f"unknown {self.flavour} mode 0x{custom_mode:x}")
+            return CommandResult(M.MAV_RESULT_DENIED, text=f"unknown {self.flavour.name} mode 0x{custom_mode:x}")
         if self.armed:
             if mode.kind == "manual":
                 return CommandResult(M.MAV_RESULT_DENIED,
                                      text=f"{mode.name} needs manual control input (no RC in the SITL)")
-            if self.flavour == "px4" and mode.kind == "offboard" and not self.stream_live():
+            if self.flavour.offboard_needs_stream and mode.kind == "offboard" and not self.stream_live():
                 return CommandResult(M.MAV_RESULT_TEMPORARILY_REJECTED,
                                      text="OFFBOARD rejected: no offboard setpoint stream")
         self.failsafe = False
@@ -233,21 +168,11 @@ class Autopilot:
         if mode.kind not in ("land", "rtl", "takeoff"):
             self._after_disarm = mode
         if mode.kind == "takeoff":
-            self._takeoff_alt = self.params.get("takeoff_alt_m") if self.params.has_key("takeoff_alt_m") \
+            self.takeoff_alt = self.params.get("takeoff_alt_m") if self.params.has_key("takeoff_alt_m") \
                 else 2.5
-        self._enter(mode)
+        self.enter(mode)
         self.heartbeat_due = True
         return CommandResult(M.MAV_RESULT_ACCEPTED)
-
-    def request_mode_px4(self, base_mode: float, main: float, sub: float) -> CommandResult:
-        if not _finite_all((base_mode, main)) or not int(base_mode) & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
-            return CommandResult(M.MAV_RESULT_DENIED,
-                                 text="DO_SET_MODE: param1 needs MAV_MODE_FLAG_CUSTOM_MODE_ENABLED (1)")
-        sub_i = int(sub) if math.isfinite(sub) else 0
-        main_i = int(main)
-        if main_i == 4 and sub_i == 0:
-            sub_i = 3  # AUTO without a sub mode: hold
-        return self.request_mode(px4_custom_mode(main_i, sub_i))
 
     # --- arming ---------------------------------------------------------------------------------------
 
@@ -262,7 +187,7 @@ class Autopilot:
                                      text=f"Arming denied: {self.mode.name} needs manual control input")
             if self.mode.kind in ("land", "rtl"):
                 return CommandResult(M.MAV_RESULT_DENIED, text=f"Arming denied: not in {self.mode.name}")
-            if self.flavour == "px4" and self.mode.kind == "offboard" and not self.stream_live():
+            if self.flavour.offboard_needs_stream and self.mode.kind == "offboard" and not self.stream_live():
                 return CommandResult(M.MAV_RESULT_DENIED, text="Arming denied: no offboard setpoint stream")
         self.armed = True
         self.armed_at = self.now
@@ -270,7 +195,7 @@ class Autopilot:
         self.landed_since = self.now if self._landed else None
         self._hold = None
         self.heartbeat_due = True
-        self._say(M.MAV_SEVERITY_INFO, "Armed" + (" (forced)" if force else ""))
+        self.say(M.MAV_SEVERITY_INFO, "Armed" + (" (forced)" if force else ""))
         return CommandResult(M.MAV_RESULT_ACCEPTED)
 
     def disarm(self, force: bool = False, reason: str = "") -> CommandResult:
@@ -283,9 +208,9 @@ class Autopilot:
         self.failsafe = False
         self.failsafe_since = None
         self.heartbeat_due = True
-        self._say(M.MAV_SEVERITY_INFO, "Disarmed" + (f": {reason}" if reason else ""))
-        if self.flavour == "px4" and self.mode.kind in ("land", "rtl", "takeoff"):
-            self._enter(self._after_disarm)  # PX4 leaves modes that prevent arming on disarm
+        self.say(M.MAV_SEVERITY_INFO, "Disarmed" + (f": {reason}" if reason else ""))
+        if self.flavour.disarm_leaves_no_arm_modes and self.mode.kind in ("land", "rtl", "takeoff"):
+            self.enter(self._after_disarm)  # as PX4 leaves the modes that prevent arming on disarm
         return CommandResult(M.MAV_RESULT_ACCEPTED)
 
     @property
@@ -293,7 +218,7 @@ class Autopilot:
         """Whether a (not forced) arm would be accepted now: SYS_STATUS's pre-arm check bit."""
         if self.crashed or self.mode.kind in ("manual", "land", "rtl"):
             return False
-        return not (self.flavour == "px4" and self.mode.kind == "offboard" and not self.stream_live())
+        return not (self.flavour.offboard_needs_stream and self.mode.kind == "offboard" and not self.stream_live())
 
     # --- commands ------------------------------------------------------------------------------------------
 
@@ -306,24 +231,19 @@ class Autopilot:
                                      text="ARM_DISARM: param1 must be 1 (arm) or 0 (disarm)")
             return self.arm(force) if p[0] == 1.0 else self.disarm(force)
         if command == M.MAV_CMD_DO_SET_MODE:
-            if self.flavour == "px4":
-                return self.request_mode_px4(p[0], p[1], p[2])
-            if not _finite_all(p[:2]):
-                return CommandResult(M.MAV_RESULT_DENIED, text="DO_SET_MODE: param2 must be the mode number")
-            return self.request_mode(int(p[1]))
+            return self.flavour.set_mode(self, p)
         if command == M.MAV_CMD_NAV_TAKEOFF:
-            return self._takeoff_command(p[6])
-        px4 = self.flavour == "px4"
+            return self.flavour.takeoff(self, p[6])
         if command == M.MAV_CMD_NAV_LAND:
-            return self.request_mode(self.mode_named("AUTO.LAND" if px4 else "LAND").custom_mode)
+            return self.request_mode(self.mode_named(self.flavour.land_mode).custom_mode)
         if command == M.MAV_CMD_NAV_RETURN_TO_LAUNCH:
-            return self.request_mode(self.mode_named("AUTO.RTL" if px4 else "RTL").custom_mode)
-        if command == M.MAV_CMD_DO_REPOSITION and px4:
+            return self.request_mode(self.mode_named(self.flavour.rtl_mode).custom_mode)
+        if command == M.MAV_CMD_DO_REPOSITION and self.flavour.reposition:
             return self._reposition(p)
         return CommandResult(M.MAV_RESULT_UNSUPPORTED)
 
     def _reposition(self, p: list[float]) -> CommandResult:
-        """DO_REPOSITION (MAVSDK's goto_location): p2 bit 0 switches to AUTO.LOITER, p4 yaw (NaN:
+        """DO_REPOSITION (MAVSDK's goto_location): p2 bit 0 switches to the hold mode, p4 yaw (NaN:
         keep; PX4 reads it in radians, which MAVSDK sends), p5/p6 latitude/longitude (deg), p7 altitude AMSL
         (NaN: keep). Flown when armed and in
         the air in AUTO.LOITER; on the ground only the mode changes (PX4's Hold does not take off)."""
@@ -331,10 +251,10 @@ class Autopilot:
         if not change_mode and self.mode.kind != "hold":
             return CommandResult(M.MAV_RESULT_ACCEPTED)  # PX4: the target applies once in Hold
         if change_mode:
-            result = self.request_mode(self.mode_named("AUTO.LOITER").custom_mode)
+            result = self.request_mode(self.mode_named(self.flavour.hold_mode).custom_mode)
             if result.result != M.MAV_RESULT_ACCEPTED:
                 return result
-        cur = self._pos()
+        cur = self.position()
         north, east = float(cur[0]), float(cur[1])
         if math.isfinite(p[4]) and math.isfinite(p[5]):
             lat0 = math.radians(self.home.lat_deg)
@@ -343,28 +263,9 @@ class Autopilot:
         down = min(float(cur[2]), 0.0)
         if math.isfinite(p[6]):
             down = min(-(p[6] - self.home.alt_m), 0.0)
-        yaw = float(p[3]) if math.isfinite(p[3]) else self._yaw()  # radians, as PX4 and MAVSDK use it
+        yaw = float(p[3]) if math.isfinite(p[3]) else self.yaw()  # radians, as PX4 and MAVSDK use it
         if self.armed and not self._landed:
             self._hold = PositionSetpoint(position=(north, east, down), yaw=yaw)
-        return CommandResult(M.MAV_RESULT_ACCEPTED)
-
-    def _takeoff_command(self, alt: float) -> CommandResult:
-        if self.flavour == "px4":
-            # param7 is AMSL; NaN (MAVSDK's default) or at/below home -> MIS_TAKEOFF_ALT above home
-            rel = alt - self.home.alt_m if math.isfinite(alt) else math.nan
-            target = rel if math.isfinite(rel) and rel > 0.5 else self.params.get("takeoff_alt_m")
-            result = self.request_mode(self.mode_named("AUTO.TAKEOFF").custom_mode)
-            if result.result == M.MAV_RESULT_ACCEPTED:
-                self._takeoff_alt = target
-            return result
-        if self.mode.kind != "guided" or not self.armed:
-            return CommandResult(M.MAV_RESULT_FAILED, text="Takeoff needs GUIDED and armed")
-        if not math.isfinite(alt) or alt <= 0:
-            return CommandResult(M.MAV_RESULT_DENIED,
-                                 text="Takeoff: param7 must be the altitude (m) above home")
-        pos = self._pos()
-        self.position_target = PositionSetpoint(position=(pos[0], pos[1], -alt), yaw=self._yaw())
-        self.took_off = True
         return CommandResult(M.MAV_RESULT_ACCEPTED)
 
     # --- setpoints -----------------------------------------------------------------------------------------
@@ -379,19 +280,18 @@ class Autopilot:
         kind = msg.get_type()
         try:
             if kind == "SET_ATTITUDE_TARGET":
-                sp = self._attitude_setpoint(msg)
+                thrust = decoding.attitude_thrust(msg, self.last_thrust, self.params.get("hover_throttle"))
+                note = self.flavour.attitude_target_note(self)
+                if note:
+                    self._warn_once(note)
+                sp = decoding.attitude_setpoint(msg, thrust)
                 stamp, unit = msg.time_boot_ms, "ms"
             elif kind == "SET_POSITION_TARGET_LOCAL_NED":
-                sp = self._position_setpoint(msg)
+                here = None if self._meas is None else self.position()
+                sp = decoding.position_setpoint(msg, here, self.yaw())
                 stamp, unit = msg.time_boot_ms, "ms"
-            elif kind == "SET_ACTUATOR_CONTROL_TARGET":
-                if self.flavour != "px4":
-                    return SetpointResult(False, ignored=True)
-                if msg.group_mlx != 0:
-                    raise SetpointError(f"group_mlx {msg.group_mlx}: only group 0 is supported")
-                if not _finite_all(msg.controls):
-                    raise SetpointError(f"controls: values must be finite, got {list(msg.controls)}")
-                sp = ActuatorSetpoint(tuple(msg.controls[:4]))
+            elif kind == "SET_ACTUATOR_CONTROL_TARGET" and self.flavour.actuator_controls:
+                sp = decoding.actuator_setpoint(msg)
                 stamp, unit = msg.time_usec, "us"
             else:
                 return SetpointResult(False, ignored=True)
@@ -402,95 +302,32 @@ class Autopilot:
         return SetpointResult(True, used=self._store(sp), stamp=int(stamp), stamp_unit=unit)
 
     def _store(self, sp: Setpoint) -> bool:
-        if self.flavour == "ardupilot":
-            if isinstance(sp, PositionSetpoint):
-                if self.mode.kind != "guided":
-                    return False
-                self.position_target = sp
-                self.attitude_target_time = None
-            else:
-                if self.mode.kind not in ("guided", "guided_nogps"):
-                    return False
-                self.attitude_target_time = self.now
-                self.guided_timed_out = False
+        if not self.flavour.takes_setpoint(self, sp):
+            return False
         self.setpoint = sp
         self.setpoint_time = self.now
         if isinstance(sp, (AttitudeSetpoint, RatesSetpoint)):
             self.last_thrust = sp.thrust
         return True
 
-    def _attitude_setpoint(self, msg) -> Setpoint:
-        mask = int(msg.type_mask)
-        use_att = not mask & M.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE
-        use_rates = not mask & (M.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE
-                                | M.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE)
-        yaw_rate = 0.0 if mask & M.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE else msg.body_yaw_rate
-        if mask & M.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE:
-            thrust = self.last_thrust if self.last_thrust is not None else self.params.get("hover_throttle")
-        elif mask & THRUST_BODY_SET and getattr(msg, "thrust_body", None) is not None:
-            tb = list(msg.thrust_body)
-            if not _finite_all(tb):
-                raise SetpointError(f"thrust_body: values must be finite, got {tb}")
-            thrust = -tb[2]
-        else:
-            thrust = msg.thrust
-        if self.flavour == "ardupilot" and not int(self.params.get("guided_options")) & 8:
-            self._warn_once("GUID_OPTIONS bit 3 clear: thrust is flown as thrust (climb-rate thrust "
-                            "is not emulated)")
-        rates = (msg.body_roll_rate, msg.body_pitch_rate, yaw_rate)
-        if use_att:
-            return AttitudeSetpoint(tuple(msg.q), thrust, rates if use_rates else None)
-        if use_rates:
-            return RatesSetpoint(rates, thrust)
-        raise SetpointError(f"type_mask {mask}: ignores both the attitude and the body rates, nothing to fly")
-
-    def _position_setpoint(self, msg) -> PositionSetpoint:
-        mask = int(msg.type_mask)
-        frame = int(msg.coordinate_frame)
-        if frame not in (M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_BODY_NED):
-            raise SetpointError(f"coordinate_frame {frame}: only LOCAL_NED (1) and BODY_NED (8) "
-                                "are supported")
-        pos_bits, vel_bits = mask & 0b111, mask & 0b111000
-        if pos_bits not in (0, 0b111) or vel_bits not in (0, 0b111000):
-            raise SetpointError(f"type_mask {mask}: position and velocity must be used or ignored as "
-                                "whole vectors")
-        pos = None if pos_bits else (msg.x, msg.y, msg.z)
-        vel = None if vel_bits else (msg.vx, msg.vy, msg.vz)
-        yaw = None if mask & M.POSITION_TARGET_TYPEMASK_YAW_IGNORE else msg.yaw
-        yaw_rate = None if mask & M.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE else msg.yaw_rate
-        if frame == M.MAV_FRAME_BODY_NED and self._meas is not None:
-            c, s = math.cos(self._yaw()), math.sin(self._yaw())
-            here = self._pos()
-            if pos is not None and _finite_all(pos):
-                pos = (here[0] + c * pos[0] - s * pos[1], here[1] + s * pos[0] + c * pos[1], here[2] + pos[2])
-            if vel is not None and _finite_all(vel):
-                vel = (c * vel[0] - s * vel[1], s * vel[0] + c * vel[1], vel[2])
-        if pos is None and vel is None:
-            raise SetpointError(f"type_mask {mask}: needs a position or a velocity (accelerations only are "
-                                "not supported)")
-        if pos is not None and pos[2] > 0.5 + 1e-9 and _finite_all(pos):
-            raise SetpointError(f"position z {pos[2]:.2f} m is below the ground "
-                                "(NED z down, home on the ground)")
-        return PositionSetpoint(position=pos, velocity=vel, yaw=yaw, yaw_rate=yaw_rate)
-
     def _warn_once(self, text: str) -> None:
         if text not in self._warned:
             self._warned.add(text)
-            self._say(M.MAV_SEVERITY_WARNING, text)
+            self.say(M.MAV_SEVERITY_WARNING, text)
 
     # --- the periodic update --------------------------------------------------------------------------
 
-    def _pos(self) -> np.ndarray:
+    def position(self) -> np.ndarray:
         return np.zeros(3) if self._meas is None else np.asarray(self._meas.position, float)
 
-    def _yaw(self) -> float:
+    def yaw(self) -> float:
         return 0.0 if self._meas is None else float(self._meas.euler[2])
 
     def _hold_here(self) -> PositionSetpoint:
         if self._hold is None:
-            p = self._pos()
+            p = self.position()
             self._hold = PositionSetpoint(position=(float(p[0]), float(p[1]), float(min(p[2], 0.0))),
-                                          yaw=self._yaw())
+                                          yaw=self.yaw())
         return self._hold
 
     def observe(self, now: float, meas: Measurement, landed: bool, crashed: bool,
@@ -511,7 +348,7 @@ class Autopilot:
         self._landed = landed
         if crashed and not self.crashed:
             self.crashed = True
-            self._say(M.MAV_SEVERITY_CRITICAL, f"Crash detected: {crash_reason or 'impact'}")
+            self.say(M.MAV_SEVERITY_CRITICAL, f"Crash detected: {crash_reason or 'impact'}")
             if self.armed:
                 self.disarm(force=True, reason="crash")
             self.heartbeat_due = True
@@ -549,7 +386,7 @@ class Autopilot:
             return self.setpoint
         if self.attitude_target_time is not None and not att_live and not self.guided_timed_out:
             self.guided_timed_out = True
-            self._say(M.MAV_SEVERITY_WARNING, "Guided attitude target timed out: levelling, holding altitude")
+            self.say(M.MAV_SEVERITY_WARNING, "Guided attitude target timed out: levelling, holding altitude")
             self._hold = None
         if self.mode.kind == "guided" and self.position_target is not None and not self.guided_timed_out:
             return self.position_target
@@ -558,18 +395,18 @@ class Autopilot:
         return self._hold_here()
 
     def _takeoff_setpoint(self) -> Setpoint:
-        alt = self._takeoff_alt if self._takeoff_alt is not None else self.params.get("takeoff_alt_m")
+        alt = self.takeoff_alt if self.takeoff_alt is not None else self.params.get("takeoff_alt_m")
         if self._takeoff is None:
-            p = self._pos()
-            self._takeoff = PositionSetpoint(position=(float(p[0]), float(p[1]), -alt), yaw=self._yaw())
+            p = self.position()
+            self._takeoff = PositionSetpoint(position=(float(p[0]), float(p[1]), -alt), yaw=self.yaw())
         target = self._takeoff
-        if self._pos()[2] <= -alt + 0.15:
-            self._enter(self.mode_named("AUTO.LOITER"), "takeoff complete")
+        if self.position()[2] <= -alt + 0.15:
+            self.enter(self.mode_named(self.flavour.hold_mode), "takeoff complete")
             self._hold = target
         return target
 
     def _rtl_setpoint(self) -> Setpoint:
-        p = self._pos()
+        p = self.position()
         if not self._rtl_landing and math.hypot(p[0], p[1]) < 0.5:
             self._rtl_landing = True
         if self._rtl_landing:
@@ -578,29 +415,12 @@ class Autopilot:
             return self._land
         if self._hold is None:
             climb_to = -self.params.get_or("rtl_return_alt_m", 2.0)
-            self._hold = PositionSetpoint(position=(0.0, 0.0, float(min(p[2], climb_to))), yaw=self._yaw())
+            self._hold = PositionSetpoint(position=(0.0, 0.0, float(min(p[2], climb_to))), yaw=self.yaw())
         return self._hold
 
     def _failsafe_logic(self, now: float) -> None:
-        if self.flavour != "px4" or not self.armed:
-            return
-        if self.mode.kind == "offboard" and not self.stream_live(now):
-            self.failsafe = True
-            self.failsafe_since = now
-            self.failsafe_action_done = False
-            self._enter(self.mode_named("AUTO.LOITER"))
-            self._say(M.MAV_SEVERITY_CRITICAL, "Failsafe: offboard setpoints lost, holding")
-            self.heartbeat_due = True
-        if self.failsafe and not self.failsafe_action_done and self.failsafe_since is not None \
-                and now - self.failsafe_since >= self.params.get("failsafe_delay_s"):
-            self.failsafe_action_done = True
-            action = int(self.params.get("loss_action"))
-            if action in (3, 4):
-                self._enter(self.mode_named("AUTO.RTL" if action == 3 else "AUTO.LAND"))
-                self._say(M.MAV_SEVERITY_CRITICAL, f"Failsafe: {'returning' if action == 3 else 'landing'}")
-            elif action in (6, 7):
-                self.disarm(force=True, reason="failsafe " + ("terminate" if action == 6 else "disarm"))
-            self.heartbeat_due = True
+        if self.armed:
+            self.flavour.failsafe(self, now)
 
     def _landing_logic(self, now: float) -> None:
         if not self.armed:
@@ -625,11 +445,7 @@ class Autopilot:
 
     @property
     def base_mode(self) -> int:
-        bm = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
-        if self.flavour == "ardupilot":
-            bm |= M.MAV_MODE_FLAG_STABILIZE_ENABLED
-            if self.mode.kind in ("guided", "guided_nogps"):
-                bm |= M.MAV_MODE_FLAG_GUIDED_ENABLED
+        bm = self.flavour.base_mode(self.mode)
         if self.armed:
             bm |= M.MAV_MODE_FLAG_SAFETY_ARMED
         return bm
@@ -649,14 +465,3 @@ class Autopilot:
         if self.armed and (self.mode.kind == "land" or (self.mode.kind == "rtl" and self._rtl_landing)):
             return M.MAV_LANDED_STATE_LANDING
         return M.MAV_LANDED_STATE_IN_AIR
-
-    def autopilot_version(self, mav: mavlink.MAVLink) -> mavlink.MAVLink_message:
-        caps = (M.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
-                | M.MAV_PROTOCOL_CAPABILITY_MISSION_INT | M.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
-                | M.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
-                | M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
-                | (M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE if self.flavour == "px4"
-                   else M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST))
-        version = PX4_VERSION if self.flavour == "px4" else ARDUPILOT_VERSION
-        return mav.autopilot_version_encode(caps, version, version, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0,
-                                            0x5157AD0000 + self.system_id)

@@ -28,12 +28,13 @@ from sitl.autopilot import Autopilot
 from sitl.blackbox import BlackBox, Sample
 from sitl.config import SitlConfig, check_period
 from sitl.endpoint import Link, Peer
+from sitl.flavours import FLAVOURS
 from sitl.flight_control import FlightController
 from sitl.handlers import HANDLERS
-from sitl.params import ParamTable, ardupilot_specs, px4_specs
+from sitl.params import ParamTable
 from sitl.schedulers import LockstepState, PacingStats, run_lockstep, run_realtime
 from sitl.statustext import StatusTextChunker
-from sitl.streams import BUILDERS, TICK_BURST, Snapshot, StreamScheduler, stream_rates_from_config
+from sitl.streams import BUILDERS, TICK_BURST, Snapshot, StreamScheduler, autopilot_version, stream_rates_from_config
 from sitl.vehicle import TruthVehicle
 
 M = mavlink
@@ -75,8 +76,7 @@ class Sitl:
                       yaw_torque_max=estimated.yaw_torque_max_nm,
                       lockstep_period_s=cfg.lockstep.period_s, sysid=cfg.system_id,
                       scenario_id=scenario_fingerprint(scenario) if scenario is not None else 0)
-        specs = px4_specs(estimated.hover_throttle, **common) if cfg.flavour == "px4" else \
-            ardupilot_specs(estimated.hover_throttle, **common)
+        specs = FLAVOURS[cfg.flavour].param_specs(estimated.hover_throttle, **common)
         self.params = ParamTable(specs, cfg.flavour)
         self.params.apply_overrides(cfg.params, where="params")
         if param_overrides:
@@ -250,7 +250,7 @@ class Sitl:
 
     def build(self, link: Link, msg_id: int) -> mavlink.MAVLink_message | None:
         if msg_id == M.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
-            return self.autopilot.autopilot_version(link.mav)
+            return autopilot_version(link.mav, self.autopilot.flavour, self.cfg.system_id)
         builder = BUILDERS.get(msg_id)
         return None if builder is None else builder(link.mav, self.snapshot())
 

@@ -19,6 +19,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from quad_offboard.config import ConfigError
 from quad_offboard.vehicle import rotation_matrix
+from sitl.flavours import Flavour
 from sitl.vehicle import HomeConfig, Measurement
 
 M = mavlink
@@ -348,3 +349,15 @@ _NEVER_US = 1 << 62
 
 def _interval_us(hz: float) -> int:
     return int(round(1e6 / hz)) if hz > 0 else 0
+
+
+def autopilot_version(mav: mavlink.MAVLink, flavour: Flavour, system_id: int) -> mavlink.MAVLink_message:
+    """AUTOPILOT_VERSION (sent on request only, not a stream): the capabilities the SITL has, the
+    flavour's parameter encoding and version, a uid made of the system id."""
+    caps = (M.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+            | M.MAV_PROTOCOL_CAPABILITY_MISSION_INT | M.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+            | M.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
+            | M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+            | flavour.param_encoding_capability)
+    return mav.autopilot_version_encode(caps, flavour.version, flavour.version, 0, 0, [0] * 8, [0] * 8, [0] * 8,
+                                        0, 0, 0x5157AD0000 + system_id)
