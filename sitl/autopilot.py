@@ -21,6 +21,7 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from sitl import decoding
+from sitl.builtin_modes import SETPOINT_OF_KIND
 from sitl.flavours import FLAVOURS, CommandResult, Flavour, ModeInfo, ModeKind, px4_custom_mode
 from sitl.params import ParamTable
 from sitl.setpoints import (
@@ -56,8 +57,6 @@ class SetpointResult:
     stamp_unit: Literal["ms", "us"] = "ms"
 
 
-#: pymavlink's flat-earth radius (mavextra.gps_offset), so DO_REPOSITION inverts GLOBAL_POSITION_INT
-EARTH_RADIUS_M = 6378100.0
 #: PX4 SITL's battery simulator defaults (SIM_BAT_DRAIN, SIM_BAT_MIN_PCT)
 BATTERY_DRAIN_S = 60.0
 BATTERY_MIN = 0.5
@@ -101,13 +100,13 @@ class Autopilot:
         self.last_thrust: float | None = None
         self.rejected = 0
         # built-in mode targets
-        self._hold: PositionSetpoint | None = None
-        self._takeoff: PositionSetpoint | None = None
+        self.hold_target: PositionSetpoint | None = None
+        self.takeoff_target: PositionSetpoint | None = None
         self.takeoff_alt: float | None = None
-        self._rtl_landing = False
-        self._land: LandSetpoint | None = None
-        self._meas: Measurement | None = None
-        self._landed = True
+        self.rtl_landing = False
+        self.land_target: LandSetpoint | None = None
+        self.meas: Measurement | None = None
+        self.landed = True
         self.now = 0.0
         #: set when the heartbeat must be sent at once (mode or arming changed)
         self.heartbeat_due = True
@@ -142,10 +141,10 @@ class Autopilot:
             self.heartbeat_due = True
             if reason:
                 self.say(M.MAV_SEVERITY_INFO, f"{mode.name}: {reason}")
-        self._hold = None
-        self._takeoff = None
-        self._land = None
-        self._rtl_landing = False
+        self.hold_target = None
+        self.takeoff_target = None
+        self.land_target = None
+        self.rtl_landing = False
         self.guided_timed_out = False
         if mode.kind in ("guided", "guided_nogps"):
             self.position_target = None
@@ -191,9 +190,9 @@ class Autopilot:
                 return CommandResult(M.MAV_RESULT_DENIED, text="Arming denied: no offboard setpoint stream")
         self.armed = True
         self.armed_at = self.now
-        self.took_off = not self._landed
-        self.landed_since = self.now if self._landed else None
-        self._hold = None
+        self.took_off = not self.landed
+        self.landed_since = self.now if self.landed else None
+        self.hold_target = None
         self.heartbeat_due = True
         self.say(M.MAV_SEVERITY_INFO, "Armed" + (" (forced)" if force else ""))
         return CommandResult(M.MAV_RESULT_ACCEPTED)
@@ -201,7 +200,7 @@ class Autopilot:
     def disarm(self, force: bool = False, reason: str = "") -> CommandResult:
         if not self.armed:
             return CommandResult(M.MAV_RESULT_ACCEPTED)
-        if not force and not self._landed:
+        if not force and not self.landed:
             return CommandResult(M.MAV_RESULT_DENIED, text="Disarming denied: not landed (force with 21196)")
         self.armed = False
         self.armed_at = None
@@ -238,35 +237,9 @@ class Autopilot:
             return self.request_mode(self.mode_named(self.flavour.land_mode).custom_mode)
         if command == M.MAV_CMD_NAV_RETURN_TO_LAUNCH:
             return self.request_mode(self.mode_named(self.flavour.rtl_mode).custom_mode)
-        if command == M.MAV_CMD_DO_REPOSITION and self.flavour.reposition:
-            return self._reposition(p)
+        if command == M.MAV_CMD_DO_REPOSITION:
+            return self.flavour.reposition(self, p)
         return CommandResult(M.MAV_RESULT_UNSUPPORTED)
-
-    def _reposition(self, p: list[float]) -> CommandResult:
-        """DO_REPOSITION (MAVSDK's goto_location): p2 bit 0 switches to the hold mode, p4 yaw (NaN:
-        keep; PX4 reads it in radians, which MAVSDK sends), p5/p6 latitude/longitude (deg), p7 altitude AMSL
-        (NaN: keep). Flown when armed and in
-        the air in AUTO.LOITER; on the ground only the mode changes (PX4's Hold does not take off)."""
-        change_mode = math.isfinite(p[1]) and int(p[1]) & 1
-        if not change_mode and self.mode.kind != "hold":
-            return CommandResult(M.MAV_RESULT_ACCEPTED)  # PX4: the target applies once in Hold
-        if change_mode:
-            result = self.request_mode(self.mode_named(self.flavour.hold_mode).custom_mode)
-            if result.result != M.MAV_RESULT_ACCEPTED:
-                return result
-        cur = self.position()
-        north, east = float(cur[0]), float(cur[1])
-        if math.isfinite(p[4]) and math.isfinite(p[5]):
-            lat0 = math.radians(self.home.lat_deg)
-            north = math.radians(p[4] - self.home.lat_deg) * EARTH_RADIUS_M
-            east = math.radians(p[5] - self.home.lon_deg) * EARTH_RADIUS_M * math.cos(lat0)
-        down = min(float(cur[2]), 0.0)
-        if math.isfinite(p[6]):
-            down = min(-(p[6] - self.home.alt_m), 0.0)
-        yaw = float(p[3]) if math.isfinite(p[3]) else self.yaw()  # radians, as PX4 and MAVSDK use it
-        if self.armed and not self._landed:
-            self._hold = PositionSetpoint(position=(north, east, down), yaw=yaw)
-        return CommandResult(M.MAV_RESULT_ACCEPTED)
 
     # --- setpoints -----------------------------------------------------------------------------------------
 
@@ -287,7 +260,7 @@ class Autopilot:
                 sp = decoding.attitude_setpoint(msg, thrust)
                 stamp, unit = msg.time_boot_ms, "ms"
             elif kind == "SET_POSITION_TARGET_LOCAL_NED":
-                here = None if self._meas is None else self.position()
+                here = None if self.meas is None else self.position()
                 sp = decoding.position_setpoint(msg, here, self.yaw())
                 stamp, unit = msg.time_boot_ms, "ms"
             elif kind == "SET_ACTUATOR_CONTROL_TARGET" and self.flavour.actuator_controls:
@@ -318,17 +291,10 @@ class Autopilot:
     # --- the periodic update --------------------------------------------------------------------------
 
     def position(self) -> np.ndarray:
-        return np.zeros(3) if self._meas is None else np.asarray(self._meas.position, float)
+        return np.zeros(3) if self.meas is None else np.asarray(self.meas.position, float)
 
     def yaw(self) -> float:
-        return 0.0 if self._meas is None else float(self._meas.euler[2])
-
-    def _hold_here(self) -> PositionSetpoint:
-        if self._hold is None:
-            p = self.position()
-            self._hold = PositionSetpoint(position=(float(p[0]), float(p[1]), float(min(p[2], 0.0))),
-                                          yaw=self.yaw())
-        return self._hold
+        return 0.0 if self.meas is None else float(self.meas.euler[2])
 
     def observe(self, now: float, meas: Measurement, landed: bool, crashed: bool,
                 crash_reason: str | None = None) -> None:
@@ -340,12 +306,12 @@ class Autopilot:
             self.battery = 1.0
         self._battery_t = now
         self.now = now
-        if self._meas is not None and meas.reset_counter != self._meas.reset_counter:
+        if self.meas is not None and meas.reset_counter != self.meas.reset_counter:
             # the estimator reset its frame: a held position of the old frame would send the vehicle
             # the jump's distance away; hold where the vehicle is, in the new frame
-            self._hold = None
-        self._meas = meas
-        self._landed = landed
+            self.hold_target = None
+        self.meas = meas
+        self.landed = landed
         if crashed and not self.crashed:
             self.crashed = True
             self.say(M.MAV_SEVERITY_CRITICAL, f"Crash detected: {crash_reason or 'impact'}")
@@ -362,61 +328,8 @@ class Autopilot:
         self._landing_logic(now)
         if not self.armed:
             return IdleSetpoint()
-        kind = self.mode.kind
-        if kind == "offboard":
-            return self.setpoint if self.setpoint is not None else self._hold_here()
-        if kind in ("guided", "guided_nogps"):
-            return self._guided_setpoint(now)
-        if kind == "hold" or kind == "manual":
-            return IdleSetpoint() if self._landed else self._hold_here()
-        if kind == "takeoff":
-            return self._takeoff_setpoint()
-        if kind == "land":
-            if self._land is None:
-                self._land = LandSetpoint(descent_rate=self.params.get("land_speed_m_s"))
-            return self._land
-        if kind == "rtl":
-            return self._rtl_setpoint()
-        return IdleSetpoint()
-
-    def _guided_setpoint(self, now: float) -> Setpoint:
-        timeout = self.params.get("offboard_loss_timeout_s")
-        att_live = self.attitude_target_time is not None and now - self.attitude_target_time <= timeout
-        if att_live and isinstance(self.setpoint, (AttitudeSetpoint, RatesSetpoint)):
-            return self.setpoint
-        if self.attitude_target_time is not None and not att_live and not self.guided_timed_out:
-            self.guided_timed_out = True
-            self.say(M.MAV_SEVERITY_WARNING, "Guided attitude target timed out: levelling, holding altitude")
-            self._hold = None
-        if self.mode.kind == "guided" and self.position_target is not None and not self.guided_timed_out:
-            return self.position_target
-        if self._landed and not self.took_off:
-            return IdleSetpoint()
-        return self._hold_here()
-
-    def _takeoff_setpoint(self) -> Setpoint:
-        alt = self.takeoff_alt if self.takeoff_alt is not None else self.params.get("takeoff_alt_m")
-        if self._takeoff is None:
-            p = self.position()
-            self._takeoff = PositionSetpoint(position=(float(p[0]), float(p[1]), -alt), yaw=self.yaw())
-        target = self._takeoff
-        if self.position()[2] <= -alt + 0.15:
-            self.enter(self.mode_named(self.flavour.hold_mode), "takeoff complete")
-            self._hold = target
-        return target
-
-    def _rtl_setpoint(self) -> Setpoint:
-        p = self.position()
-        if not self._rtl_landing and math.hypot(p[0], p[1]) < 0.5:
-            self._rtl_landing = True
-        if self._rtl_landing:
-            if self._land is None:
-                self._land = LandSetpoint(descent_rate=self.params.get("land_speed_m_s"), hold_xy=(0.0, 0.0))
-            return self._land
-        if self._hold is None:
-            climb_to = -self.params.get_or("rtl_return_alt_m", 2.0)
-            self._hold = PositionSetpoint(position=(0.0, 0.0, float(min(p[2], climb_to))), yaw=self.yaw())
-        return self._hold
+        fly = SETPOINT_OF_KIND.get(self.mode.kind)
+        return IdleSetpoint() if fly is None else fly(self)
 
     def _failsafe_logic(self, now: float) -> None:
         if self.armed:
@@ -426,7 +339,7 @@ class Autopilot:
         if not self.armed:
             self.landed_since = None
             return
-        if not self._landed:
+        if not self.landed:
             self.took_off = True
             self.landed_since = None
             return
@@ -458,10 +371,10 @@ class Autopilot:
 
     @property
     def landed_state(self) -> int:
-        if self._landed:
+        if self.landed:
             return M.MAV_LANDED_STATE_ON_GROUND
         if self.armed and self.mode.kind == "takeoff":
             return M.MAV_LANDED_STATE_TAKEOFF
-        if self.armed and (self.mode.kind == "land" or (self.mode.kind == "rtl" and self._rtl_landing)):
+        if self.armed and (self.mode.kind == "land" or (self.mode.kind == "rtl" and self.rtl_landing)):
             return M.MAV_LANDED_STATE_LANDING
         return M.MAV_LANDED_STATE_IN_AIR

@@ -25,6 +25,8 @@ if TYPE_CHECKING:
     from sitl.autopilot import Autopilot
 
 M = mavlink
+#: pymavlink's flat-earth radius (mavextra.gps_offset), so DO_REPOSITION inverts GLOBAL_POSITION_INT
+EARTH_RADIUS_M = 6378100.0
 ModeKind = Literal["offboard", "guided", "guided_nogps", "hold", "takeoff", "land", "rtl", "manual"]
 
 
@@ -78,8 +80,6 @@ class Flavour:
     disarm_leaves_no_arm_modes: bool = False
     #: SET_ACTUATOR_CONTROL_TARGET is understood (otherwise ignored)
     actuator_controls: bool = False
-    #: MAV_CMD_DO_REPOSITION is understood (otherwise UNSUPPORTED)
-    reposition: bool = False
 
     def __init__(self) -> None:
         self.by_custom = {m.custom_mode: m for m in self.modes}
@@ -109,6 +109,10 @@ class Flavour:
     def attitude_target_note(self, ap: Autopilot) -> str | None:
         """A warning (said once) about how an attitude target is flown here, if any."""
         return None
+
+    def reposition(self, ap: Autopilot, p: list[float]) -> CommandResult:
+        """MAV_CMD_DO_REPOSITION (params p1..p7): not understood unless the flavour says otherwise."""
+        return CommandResult(M.MAV_RESULT_UNSUPPORTED)
 
     def failsafe(self, ap: Autopilot, now: float) -> None:
         """The offboard-loss failsafe, each tick while armed."""
@@ -143,7 +147,6 @@ class Px4(Flavour):
     offboard_needs_stream = True
     disarm_leaves_no_arm_modes = True
     actuator_controls = True
-    reposition = True
 
     def set_mode(self, ap: Autopilot, p: list[float]) -> CommandResult:
         """p1 base mode with CUSTOM_MODE_ENABLED, p2 main mode, p3 sub mode (AUTO alone: hold)."""
@@ -165,6 +168,31 @@ class Px4(Flavour):
         if result.result == M.MAV_RESULT_ACCEPTED:
             ap.takeoff_alt = target
         return result
+
+    def reposition(self, ap: Autopilot, p: list[float]) -> CommandResult:
+        """DO_REPOSITION (MAVSDK's goto_location): p2 bit 0 switches to the hold mode, p4 yaw (NaN:
+        keep; PX4 reads it in radians, which MAVSDK sends), p5/p6 latitude/longitude (deg), p7 altitude AMSL
+        (NaN: keep). Flown when armed and in the air in a hold mode; on the ground only the mode changes (PX4's Hold does not take off)."""
+        change_mode = math.isfinite(p[1]) and int(p[1]) & 1
+        if not change_mode and ap.mode.kind != "hold":
+            return CommandResult(M.MAV_RESULT_ACCEPTED)  # PX4: the target applies once in Hold
+        if change_mode:
+            result = ap.request_mode(self.mode_named(self.hold_mode).custom_mode)
+            if result.result != M.MAV_RESULT_ACCEPTED:
+                return result
+        cur = ap.position()
+        north, east = float(cur[0]), float(cur[1])
+        if math.isfinite(p[4]) and math.isfinite(p[5]):
+            lat0 = math.radians(ap.home.lat_deg)
+            north = math.radians(p[4] - ap.home.lat_deg) * EARTH_RADIUS_M
+            east = math.radians(p[5] - ap.home.lon_deg) * EARTH_RADIUS_M * math.cos(lat0)
+        down = min(float(cur[2]), 0.0)
+        if math.isfinite(p[6]):
+            down = min(-(p[6] - ap.home.alt_m), 0.0)
+        yaw = float(p[3]) if math.isfinite(p[3]) else ap.yaw()  # radians, as PX4 and MAVSDK use it
+        if ap.armed and not ap.landed:
+            ap.hold_target = PositionSetpoint(position=(north, east, down), yaw=yaw)
+        return CommandResult(M.MAV_RESULT_ACCEPTED)
 
     def failsafe(self, ap: Autopilot, now: float) -> None:
         if ap.mode.kind == "offboard" and not ap.stream_live(now):
