@@ -172,7 +172,8 @@ class Px4(Flavour):
     def reposition(self, ap: Autopilot, p: list[float]) -> CommandResult:
         """DO_REPOSITION (MAVSDK's goto_location): p2 bit 0 switches to the hold mode, p4 yaw (NaN:
         keep; PX4 reads it in radians, which MAVSDK sends), p5/p6 latitude/longitude (deg), p7 altitude AMSL
-        (NaN: keep). Flown when armed and in the air in a hold mode; on the ground only the mode changes (PX4's Hold does not take off)."""
+        (NaN: keep). Flown when armed and in the air in a hold mode; on the ground only the mode changes
+        (PX4's Hold does not take off)."""
         change_mode = math.isfinite(p[1]) and int(p[1]) & 1
         if not change_mode and ap.mode.kind != "hold":
             return CommandResult(M.MAV_RESULT_ACCEPTED)  # PX4: the target applies once in Hold
