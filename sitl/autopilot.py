@@ -21,13 +21,12 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from sitl import decoding
-from sitl.builtin_modes import SETPOINT_OF_KIND
+from sitl.builtin_modes import SETPOINT_OF_KIND, ModeTargets
 from sitl.flavours import FLAVOURS, CommandResult, Flavour, ModeInfo, ModeKind, px4_custom_mode
 from sitl.params import ParamTable
 from sitl.setpoints import (
     AttitudeSetpoint,
     IdleSetpoint,
-    LandSetpoint,
     PositionSetpoint,
     RatesSetpoint,
     Setpoint,
@@ -62,6 +61,22 @@ BATTERY_DRAIN_S = 60.0
 BATTERY_MIN = 0.5
 
 
+class Battery:
+    """PX4 SITL's battery simulator: the state of charge 0..1 drains while armed over
+    :data:`BATTERY_DRAIN_S` down to :data:`BATTERY_MIN`, and is full again once disarmed."""
+
+    def __init__(self) -> None:
+        self.charge = 1.0
+        self._t: float | None = None
+
+    def update(self, now: float, armed: bool) -> None:
+        if armed and self._t is not None:
+            self.charge = max(BATTERY_MIN, self.charge - max(0.0, now - self._t) / BATTERY_DRAIN_S)
+        elif not armed:
+            self.charge = 1.0
+        self._t = now
+
+
 class Autopilot:
     """PX4 / ArduPilot-like mode logic on simulated time (seconds)."""
 
@@ -80,10 +95,7 @@ class Autopilot:
         #: the last mode asked for that does not prevent arming (not LAND, RTL, TAKEOFF); a
         #: disarm in LAND/RTL/TAKEOFF returns to it, as PX4's user mode intention does
         self._after_disarm = self.mode
-        #: simulated battery state of charge 0..1 (PX4 SITL's battery simulator: drains while armed
-        #: over BATTERY_DRAIN_S down to BATTERY_MIN, full again once disarmed)
-        self.battery = 1.0
-        self._battery_t: float | None = None
+        self._battery = Battery()
         self.failsafe = False
         self.failsafe_since: float | None = None
         self.failsafe_action_done = False
@@ -100,11 +112,8 @@ class Autopilot:
         self.last_thrust: float | None = None
         self.rejected = 0
         # built-in mode targets
-        self.hold_target: PositionSetpoint | None = None
-        self.takeoff_target: PositionSetpoint | None = None
+        self.targets = ModeTargets()
         self.takeoff_alt: float | None = None
-        self.rtl_landing = False
-        self.land_target: LandSetpoint | None = None
         self.meas: Measurement | None = None
         self.landed = True
         self.now = 0.0
@@ -141,10 +150,7 @@ class Autopilot:
             self.heartbeat_due = True
             if reason:
                 self.say(M.MAV_SEVERITY_INFO, f"{mode.name}: {reason}")
-        self.hold_target = None
-        self.takeoff_target = None
-        self.land_target = None
-        self.rtl_landing = False
+        self.targets = ModeTargets()
         self.guided_timed_out = False
         if mode.kind in ("guided", "guided_nogps"):
             self.position_target = None
@@ -192,7 +198,7 @@ class Autopilot:
         self.armed_at = self.now
         self.took_off = not self.landed
         self.landed_since = self.now if self.landed else None
-        self.hold_target = None
+        self.targets.hold = None
         self.heartbeat_due = True
         self.say(M.MAV_SEVERITY_INFO, "Armed" + (" (forced)" if force else ""))
         return CommandResult(M.MAV_RESULT_ACCEPTED)
@@ -299,17 +305,12 @@ class Autopilot:
     def observe(self, now: float, meas: Measurement, landed: bool, crashed: bool,
                 crash_reason: str | None = None) -> None:
         """Take in the vehicle's state at simulated time *now* (before :meth:`update`)."""
-        if self.armed and self._battery_t is not None:
-            drained = max(0.0, now - self._battery_t) / BATTERY_DRAIN_S
-            self.battery = max(BATTERY_MIN, self.battery - drained)
-        elif not self.armed:
-            self.battery = 1.0
-        self._battery_t = now
+        self._battery.update(now, self.armed)
         self.now = now
         if self.meas is not None and meas.reset_counter != self.meas.reset_counter:
             # the estimator reset its frame: a held position of the old frame would send the vehicle
             # the jump's distance away; hold where the vehicle is, in the new frame
-            self.hold_target = None
+            self.targets.hold = None
         self.meas = meas
         self.landed = landed
         if crashed and not self.crashed:
@@ -364,6 +365,11 @@ class Autopilot:
         return bm
 
     @property
+    def battery(self) -> float:
+        """Simulated battery state of charge 0..1 (:class:`Battery`)."""
+        return self._battery.charge
+
+    @property
     def system_status(self) -> int:
         if self.failsafe or self.crashed:
             return M.MAV_STATE_CRITICAL
@@ -375,6 +381,6 @@ class Autopilot:
             return M.MAV_LANDED_STATE_ON_GROUND
         if self.armed and self.mode.kind == "takeoff":
             return M.MAV_LANDED_STATE_TAKEOFF
-        if self.armed and (self.mode.kind == "land" or (self.mode.kind == "rtl" and self.rtl_landing)):
+        if self.armed and (self.mode.kind == "land" or (self.mode.kind == "rtl" and self.targets.rtl_landing)):
             return M.MAV_LANDED_STATE_LANDING
         return M.MAV_LANDED_STATE_IN_AIR

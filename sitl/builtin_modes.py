@@ -2,13 +2,14 @@
 offboard modes (hold if none yet, or after ArduPilot's guided timeout), a held position in the hold
 modes, a climb to the take-off altitude, a descent, a return to home at a safe altitude then a descent.
 :data:`SETPOINT_OF_KIND` maps a mode kind to its function ``(autopilot) -> Setpoint``; the targets are
-kept on the autopilot (``hold_target``, ``takeoff_target``, ``land_target``) and cleared on a mode change.
+kept on the autopilot (:class:`ModeTargets`, ``autopilot.targets``) and cleared on a mode change.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
@@ -26,12 +27,23 @@ TAKEOFF_DONE_M = 0.15
 RTL_HOME_RADIUS_M = 0.5
 
 
+@dataclass
+class ModeTargets:
+    """What the current built-in mode is flying to: the held position, the take-off climb, the descent,
+    and whether RTL has reached home and is landing. A fresh one on every mode change."""
+
+    hold: PositionSetpoint | None = None
+    takeoff: PositionSetpoint | None = None
+    land: LandSetpoint | None = None
+    rtl_landing: bool = False
+
+
 def hold_here(ap: Autopilot) -> PositionSetpoint:
     """Hold where the vehicle is (not below home), heading kept; the target is kept until cleared."""
-    if ap.hold_target is None:
+    if ap.targets.hold is None:
         p = ap.position()
-        ap.hold_target = PositionSetpoint(position=(float(p[0]), float(p[1]), float(min(p[2], 0.0))), yaw=ap.yaw())
-    return ap.hold_target
+        ap.targets.hold = PositionSetpoint(position=(float(p[0]), float(p[1]), float(min(p[2], 0.0))), yaw=ap.yaw())
+    return ap.targets.hold
 
 
 def offboard(ap: Autopilot) -> Setpoint:
@@ -49,7 +61,7 @@ def guided(ap: Autopilot) -> Setpoint:
     if ap.attitude_target_time is not None and not att_live and not ap.guided_timed_out:
         ap.guided_timed_out = True
         ap.say(M.MAV_SEVERITY_WARNING, "Guided attitude target timed out: levelling, holding altitude")
-        ap.hold_target = None
+        ap.targets.hold = None
     if ap.mode.kind == "guided" and ap.position_target is not None and not ap.guided_timed_out:
         return ap.position_target
     if ap.landed and not ap.took_off:
@@ -65,35 +77,35 @@ def hold(ap: Autopilot) -> Setpoint:
 def takeoff(ap: Autopilot) -> Setpoint:
     """Climb straight up to the take-off altitude, then the flavour's hold mode holding it."""
     alt = ap.takeoff_alt if ap.takeoff_alt is not None else ap.params.get("takeoff_alt_m")
-    if ap.takeoff_target is None:
+    if ap.targets.takeoff is None:
         p = ap.position()
-        ap.takeoff_target = PositionSetpoint(position=(float(p[0]), float(p[1]), -alt), yaw=ap.yaw())
-    target = ap.takeoff_target
+        ap.targets.takeoff = PositionSetpoint(position=(float(p[0]), float(p[1]), -alt), yaw=ap.yaw())
+    target = ap.targets.takeoff
     if ap.position()[2] <= -alt + TAKEOFF_DONE_M:
         ap.enter(ap.mode_named(ap.flavour.hold_mode), "takeoff complete")
-        ap.hold_target = target
+        ap.targets.hold = target
     return target
 
 
 def land(ap: Autopilot) -> Setpoint:
-    if ap.land_target is None:
-        ap.land_target = LandSetpoint(descent_rate=ap.params.get("land_speed_m_s"))
-    return ap.land_target
+    if ap.targets.land is None:
+        ap.targets.land = LandSetpoint(descent_rate=ap.params.get("land_speed_m_s"))
+    return ap.targets.land
 
 
 def rtl(ap: Autopilot) -> Setpoint:
     """Climb to at least RTL_RETURN_ALT, fly home, then land there."""
     p = ap.position()
-    if not ap.rtl_landing and math.hypot(p[0], p[1]) < RTL_HOME_RADIUS_M:
-        ap.rtl_landing = True
-    if ap.rtl_landing:
-        if ap.land_target is None:
-            ap.land_target = LandSetpoint(descent_rate=ap.params.get("land_speed_m_s"), hold_xy=(0.0, 0.0))
-        return ap.land_target
-    if ap.hold_target is None:
+    if not ap.targets.rtl_landing and math.hypot(p[0], p[1]) < RTL_HOME_RADIUS_M:
+        ap.targets.rtl_landing = True
+    if ap.targets.rtl_landing:
+        if ap.targets.land is None:
+            ap.targets.land = LandSetpoint(descent_rate=ap.params.get("land_speed_m_s"), hold_xy=(0.0, 0.0))
+        return ap.targets.land
+    if ap.targets.hold is None:
         climb_to = -ap.params.get_or("rtl_return_alt_m", 2.0)
-        ap.hold_target = PositionSetpoint(position=(0.0, 0.0, float(min(p[2], climb_to))), yaw=ap.yaw())
-    return ap.hold_target
+        ap.targets.hold = PositionSetpoint(position=(0.0, 0.0, float(min(p[2], climb_to))), yaw=ap.yaw())
+    return ap.targets.hold
 
 
 SETPOINT_OF_KIND: dict[ModeKind, Callable[[Autopilot], Setpoint]] = {

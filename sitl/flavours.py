@@ -192,7 +192,7 @@ class Px4(Flavour):
             down = min(-(p[6] - ap.home.alt_m), 0.0)
         yaw = float(p[3]) if math.isfinite(p[3]) else ap.yaw()  # radians, as PX4 and MAVSDK use it
         if ap.armed and not ap.landed:
-            ap.hold_target = PositionSetpoint(position=(north, east, down), yaw=yaw)
+            ap.targets.hold = PositionSetpoint(position=(north, east, down), yaw=yaw)
         return CommandResult(M.MAV_RESULT_ACCEPTED)
 
     def failsafe(self, ap: Autopilot, now: float) -> None:
