@@ -64,7 +64,7 @@ def test_two_autopilots_on_the_link_are_refused_until_one_is_chosen(tmp_path):
 
     app, relay_port = free_udp_port(), free_udp_port()
     relay = subprocess.Popen([sys.executable, "-m", "quad_offboard", "impair", "--listen", str(relay_port),
-                              "--to", str(app), "--hostile", "0.5"], stdout=subprocess.PIPE, text=True,
+                              "--to", str(app), "--hostile", "3"], stdout=subprocess.PIPE, text=True,
                              stderr=subprocess.DEVNULL)
     sitl = None
     try:

@@ -70,7 +70,8 @@ def test_offboard_loss_fails_safe_to_hold_then_lands_and_disarms():
         t_last = lp.time_boot_ms / 1000.0
         hb = c.wait_heartbeat(lambda m: custom_main(m) != 6, timeout=3.0)
         t_hold = mode_change_time(sitl, "AUTO.LOITER", after="OFFBOARD")
-        assert t_hold - t_last >= 1.0 - 0.01, "must not fail safe before COM_OF_LOSS_T (1 s)"
+        # the telemetry read after the last setpoint may be up to a stream period (20 ms) newer than it
+        assert t_hold - t_last >= 1.0 - 0.025, "must not fail safe before COM_OF_LOSS_T (1 s)"
         assert t_hold - t_last <= 1.0 + 0.2, f"left OFFBOARD {t_hold - t_last:.3f} s after the last setpoint"
         assert hb.custom_mode == HOLD and hb.system_status == M.MAV_STATE_CRITICAL and armed(hb)
         assert c.wait_heartbeat(lambda m: m.custom_mode == LAND, timeout=2.0)
