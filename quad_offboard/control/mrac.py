@@ -80,25 +80,10 @@ from quad_offboard.trajectories.base import ReferenceSample
 from quad_offboard.vehicle.params import VehicleParams
 
 __all__ = [
-    "HeadingFrame",
-    "drift_torque",
-    "heading_frame_input",
-    "heading_frame_of",
-    "heading_frame_state",
-    "heading_frame_tilt",
-    "wrap_angle",
-    "LDSFactors",
-    "choose_gamma",
-    "controller_design",
-    "effective_adaptation_rates",
-    "input_permutation",
-    "lds_factors",
-    "lyapunov_function",
-    "GammaRule",
-    "MRACConfig",
-    "RobustConfig",
-    "MRACController",
-    "integral_of_decay",
+    "HeadingFrame", "drift_torque", "heading_frame_input", "heading_frame_of", "heading_frame_state",
+    "heading_frame_tilt", "wrap_angle", "LDSFactors", "choose_gamma", "controller_design",
+    "effective_adaptation_rates", "input_permutation", "lds_factors", "lyapunov_function", "GammaRule",
+    "MRACConfig", "RobustConfig", "MRACController", "integral_of_decay",
 ]
 
 
