@@ -4,8 +4,9 @@ one-way delay (both directions), plus a 0.5 s and a 2 s blackout, in real time f
 lockstep. Each cell: tracking RMS over the last 4 s, whether a failsafe fired and why, whether the
 vehicle ended safe (completed and handed back, or the failsafe's hold confirmed), controller-log rows lost.
 
-In lockstep the relay's delays are wall time: they slow the simulation and change nothing in it, so
-the lockstep rows are the loss and blackout cells (there the question is whether lockstep recovers).
+In lockstep a delay or a blackout of wall time would only slow the simulation: there the relay keeps the
+loss, and the SITL counts delays (the age of the state it reports: the round trip) and blackouts (nothing
+passes while the simulation goes on, ``quad-sitl --lockstep-blackout``) in simulated time.
 
     python bench/fault_matrix.py                    # everything, ~15 min on 2 cores
     python bench/fault_matrix.py --quick            # real time, thrust-torque only
@@ -41,10 +42,15 @@ def cells(quick: bool, controller: str, duration: float) -> list[FaultCell]:
         for b in BLACKOUTS:
             out.append(FaultCell(blackouts=b, output=output, controller=controller, duration_s=duration))
     if not quick:
-        for drop in LOSSES:
-            out.append(FaultCell(drop=drop, lockstep=True, controller=controller, duration_s=duration))
-        for b in BLACKOUTS:
-            out.append(FaultCell(blackouts=b, lockstep=True, controller=controller, duration_s=duration))
+        out += lockstep_cells(controller, duration)
+    return out
+
+
+def lockstep_cells(controller: str, duration: float) -> list[FaultCell]:
+    """Lockstep: loss in the relay; delays and blackouts counted in simulated time by the SITL."""
+    out = [FaultCell(drop=drop, delay_ms=delay, jitter_ms=0.0, lockstep=True, controller=controller,
+                     duration_s=duration) for drop in LOSSES for delay, _ in DELAYS]
+    out += [FaultCell(blackouts=b, lockstep=True, controller=controller, duration_s=duration) for b in BLACKOUTS]
     return out
 
 
@@ -52,9 +58,10 @@ def row(r: FaultResult) -> str:
     c = r.cell
     mode = "lockstep" if c.lockstep else f"real time, {c.output}"
     # after a failsafe the "last 4 s" are those before the stop: not a tracking figure
-    rms = f"{r.rms_error_last4s_m * 1e3:.2f} mm" if r.rms_error_last4s_m is not None and r.failsafe is None \
-        else "— (stopped)" if r.failsafe else "—"
-    fs = (r.failsafe or "none").split(" -> ")[0]
+    stopped = r.failsafe or r.stopped_by
+    rms = f"{r.rms_error_last4s_m * 1e3:.2f} mm" if r.rms_error_last4s_m is not None and not stopped \
+        else "— (stopped)" if stopped else "—"
+    fs = (r.failsafe or (f"none; {r.stopped_by}" if r.stopped_by else "none")).split(" -> ")[0]
     safe = "yes" if r.ended_safe else "**no**"
     return f"| {mode} | {c.label} | {rms} | {fs} | {safe} | {r.rows_lost} | {r.exit_code} |"
 
@@ -71,9 +78,25 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--controller", default="recommended")
     ap.add_argument("--duration", type=float, default=12.0, help="scenario seconds per flight")
     ap.add_argument("--no-readme", action="store_true", help="do not rewrite the README's table")
+    ap.add_argument("--lockstep-only", action="store_true",
+                    help="re-fly the lockstep cells only, keeping the real-time ones of the last full run")
     ap.add_argument("--render", action="store_true",
                     help="only re-render the table (README, .md) from bench/results/fault_matrix.json")
     args = ap.parse_args(argv)
+    if args.lockstep_only:  # re-fly the lockstep cells, keep the real-time ones of the last full run
+        doc = json.loads((RESULTS / "fault_matrix.json").read_text())
+        kept = [_result_from_dict(c) for c in doc["cells"] if not c["cell"]["lockstep"]]
+        with tempfile.TemporaryDirectory(prefix="fault-matrix-") as tmp:
+            fresh = []
+            for i, cell in enumerate(lockstep_cells(args.controller, args.duration)):
+                r = fly_through_impairment(cell, Path(tmp) / f"cell{i}")
+                fresh.append(r)
+                print(row(r), f"({r.wall_s:.0f} s)", flush=True)
+        results = kept + fresh
+        doc["cells"] = [r.as_dict() for r in results]
+        (RESULTS / "fault_matrix.json").write_text(json.dumps(doc, indent=1, default=str) + "\n")
+        _write(table(results), ROOT / "README.md", args.no_readme)
+        return 0
     if args.render:
         doc = json.loads((RESULTS / "fault_matrix.json").read_text())
         results = [_result_from_dict(c) for c in doc["cells"]]

@@ -35,6 +35,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--flavour", choices=("px4", "ardupilot"), help="autopilot to emulate (default: px4)")
     p.add_argument("--lockstep", action="store_true", help="advance time one period per setpoint "
                                                            "(docs/lockstep.md)")
+    p.add_argument("--lockstep-blackout", action="append", default=[], metavar="START:DUR",
+                   help="lockstep: nothing passes to or from the clients from scenario time START for DUR "
+                   "simulated seconds while the simulation goes on (repeatable)")
     p.add_argument("--lockstep-period", type=float, metavar="S", help="lockstep control period T in s "
                                                                       "(default 0.004)")
     p.add_argument("--speed", type=float, metavar="X", help="free-run X times faster than real time")
@@ -100,11 +103,13 @@ def resolve_config(args: argparse.Namespace) -> SitlConfig:
             raise ConfigError("--speed and --lockstep exclude each other: "
                               "in lockstep the client sets the pace")
         changes["speed"] = args.speed
-    if args.lockstep or args.lockstep_period is not None:
+    if args.lockstep or args.lockstep_period is not None or args.lockstep_blackout:
         ls = cfg.lockstep
+        blackouts = ls.blackouts_s + tuple(_blackout(b) for b in args.lockstep_blackout)
         changes["lockstep"] = type(ls)(enabled=args.lockstep or ls.enabled,
                                        period_s=args.lockstep_period if args.lockstep_period is not None
-                                       else ls.period_s, release_s=ls.release_s, keepalive_s=ls.keepalive_s)
+                                       else ls.period_s, release_s=ls.release_s, keepalive_s=ls.keepalive_s,
+                                       blackouts_s=blackouts)
     links = dict(cfg.links)
     for name, bind, remote in (("offboard", args.offboard_port, args.offboard_remote),
                                ("gcs", args.gcs_port, args.gcs_remote)):
@@ -162,3 +167,14 @@ def main(argv: list[str] | None = None) -> int:
         log.info("%s", sim.summary())
         logging.shutdown()
     return 0
+
+
+def _blackout(text: str) -> tuple[float, float]:
+    start, sep, dur = text.partition(":")
+    try:
+        if not sep:
+            raise ValueError
+        return float(start), float(dur)
+    except ValueError:
+        raise ConfigError(f"--lockstep-blackout {text!r}: expected START:DURATION in simulated seconds, "
+                          "e.g. 6:0.5") from None

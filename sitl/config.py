@@ -48,11 +48,22 @@ class LockstepConfig:
     period_s: float = 0.004
     release_s: float = 2.0
     keepalive_s: float = 1.0
+    #: link blackouts in simulated time: (start, duration) in s of scenario time (from offboard engagement).
+    #: Nothing passes between the SITL and its clients in a window while the simulation goes on by itself
+    #: (the autopilot's offboard-loss failsafe included): a lost link counted in ticks, not in wall time.
+    blackouts_s: tuple[tuple[float, float], ...] = ()
 
     def __post_init__(self) -> None:
         check_period(self.period_s, "lockstep.period_s")
         if self.release_s <= 0 or self.keepalive_s <= 0:
             raise ConfigError("lockstep.release_s and lockstep.keepalive_s must be positive")
+        for start, dur in self.blackouts_s:
+            if not (start >= 0 and dur > 0):
+                raise ConfigError(f"lockstep.blackouts_s: ({start}, {dur}) needs start >= 0 and duration > 0 (s)")
+
+    def in_blackout(self, scenario_t: float | None) -> bool:
+        """Is scenario time *scenario_t* (None: not started) inside a blackout window?"""
+        return scenario_t is not None and any(s <= scenario_t < s + d for s, d in self.blackouts_s)
 
 
 def check_period(period_s: float, where: str) -> int:

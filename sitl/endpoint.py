@@ -90,6 +90,8 @@ class Link:
                  allow_non_loopback: bool = False, peer_timeout_s: float = 10.0,
                  signing_key: bytes | None = None, require_signing: bool = False, link_id: int = 0) -> None:
         self.name = name
+        #: a simulated blackout: nothing is sent (and the SITL drops what arrives)
+        self.muted = False
         self.bind_addr = parse_hostport(bind, f"links.{name}.bind", allow_non_loopback)
         self.remote = parse_hostport(remote, f"links.{name}.remote", allow_non_loopback) if remote else None
         self.allow_non_loopback = allow_non_loopback
@@ -199,6 +201,8 @@ class Link:
                    now: float | None = None) -> None:
         """Send *msgs* in order, packed several frames per datagram (up to :data:`MAX_DATAGRAM`
         bytes, as PX4 fills its UDP packets), each frame encoded once with its own sequence number."""
+        if self.muted:
+            return  # a simulated link blackout (lockstep.blackouts_s): nothing leaves
         dests = [(to.addr, to.mavlink2)] if to is not None else self.destinations(now)
         if not dests or not msgs:
             return

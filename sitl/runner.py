@@ -350,6 +350,8 @@ class Sitl:
 
     def handle(self, ls: LinkState, msg: mavlink.MAVLink_message, peer: Peer) -> None:
         """One incoming message, to its handler in :data:`sitl.handlers.HANDLERS` (others are dropped)."""
+        if ls.link.muted:
+            return  # a simulated link blackout: lost on the way
         if self.lockstep and self.ls.controller == (ls.link.name, peer.addr):
             self.ls.controller_heard = time.monotonic()
         handler = HANDLERS.get(msg.get_type())

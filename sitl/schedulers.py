@@ -93,6 +93,8 @@ class LockstepState:
     keepalive_due: float = 0.0
     repeats: int = 0
     repeated_at: float = -math.inf
+    #: ticks simulated inside link blackouts (LockstepConfig.blackouts_s)
+    blackout_ticks: int = 0
 
 
 def run_realtime(sitl: Sitl, duration_s: float | None = None) -> None:
@@ -143,9 +145,30 @@ def run_lockstep(sitl: Sitl, duration_s: float | None = None) -> None:
     sitl.send_heartbeat()
     sitl.send_due_streams(with_burst=True)
     st.keepalive_due = time.monotonic() + keepalive
+    blacked_out = False
     while sitl.running:
         if end_us is not None and sitl.time_us >= end_us:
             break
+        if sitl.cfg.lockstep.in_blackout(sitl.vehicle.scenario_time):
+            # the link is down: the simulation goes on by itself, tick by tick, sending nothing and
+            # dropping what arrives (on_setpoint), so the clients see a gap of simulated time
+            if not blacked_out:
+                blacked_out = True
+                log.info("lockstep: link blackout from scenario t=%.3f s", sitl.vehicle.scenario_time)
+                for ls in sitl.links:
+                    ls.link.muted = True
+            sitl.advance()
+            st.blackout_ticks += 1
+            sitl.poll(0.0)
+            continue
+        if blacked_out:
+            blacked_out = False
+            for ls in sitl.links:
+                ls.link.muted = False
+            log.info("lockstep: link back at scenario t=%.3f s after %d ticks without it",
+                     sitl.vehicle.scenario_time, st.blackout_ticks)
+            sitl.send_heartbeat()
+            sitl.send_due_streams(with_burst=True)
         now = time.monotonic()
         if now >= st.keepalive_due:
             sitl.send_heartbeat()
@@ -165,6 +188,8 @@ def lockstep_admits(sitl: Sitl, ls: LinkState, msg: mavlink.MAVLink_message, key
     """Whether a setpoint from *key* may be flown: not while another client controls the clock, not
     when stamped for an older tick (stale: counted; from the controller, the tick burst is repeated)."""
     st = sitl.ls
+    if sitl.cfg.lockstep.in_blackout(sitl.vehicle.scenario_time):
+        return False  # the link is down: lost on the way
     now = time.monotonic()
     if st.controller is not None and st.controller != key and now - st.controller_heard > sitl.cfg.lockstep.release_s:
         log.info("lockstep: controlling client %s released (silent)", st.controller)

@@ -6,6 +6,7 @@ Used by ``bench/fault_matrix.py`` (the README's table) and by the tests (one imp
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import re
@@ -82,12 +83,32 @@ def _impair_args(cell: FaultCell, listen: int, to: int, json_path: Path) -> list
     return args
 
 
+def _lockstep_sitl_args(cell: FaultCell, workdir: Path) -> tuple[str, ...]:
+    """The SITL's share of a lockstep cell: blackouts as ``--lockstep-blackout`` (simulated time, from
+    scenario t = 0), and the delay as the age of the state it reports (``physics.latency_s``): the loop's
+    round trip, twice the one-way delay (commands held over the period meet a state that old, which is
+    what the delay of both directions does to the loop)."""
+    if not cell.lockstep:
+        return ()
+    args: list[str] = []
+    for start, dur in cell.blackouts:
+        args += ["--lockstep-blackout", f"{start}:{dur}"]
+    if cell.delay_ms > 0:
+        cfg = workdir / "sitl-delay.yaml"
+        cfg.write_text(f"physics:\n  latency_s: {2 * cell.delay_ms / 1e3}\n")
+        args += ["--config", str(cfg)]
+    return tuple(args)
+
+
 def fly_through_impairment(cell: FaultCell, workdir: Path, timeout_s: float = 180.0,
                            extra_fly_args: tuple[str, ...] = ()) -> FaultResult:
     """Fly *cell* and return its figures; every process is stopped on every exit."""
     workdir.mkdir(parents=True, exist_ok=True)
     app_port, relay_port = free_udp_port(), free_udp_port()
-    relay = subprocess.Popen(_impair_args(cell, relay_port, app_port, workdir / "impair.json"),
+    # in lockstep a delay or a blackout of wall time changes nothing in the flight (the SITL waits):
+    # they are counted in simulated time by the SITL instead, the relay keeps the loss
+    relay_cell = dataclasses.replace(cell, delay_ms=0.0, jitter_ms=0.0, blackouts=()) if cell.lockstep else cell
+    relay = subprocess.Popen(_impair_args(relay_cell, relay_port, app_port, workdir / "impair.json"),
                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL)
     sitl = None
     t0 = time.monotonic()
@@ -96,7 +117,7 @@ def fly_through_impairment(cell: FaultCell, workdir: Path, timeout_s: float = 18
         if not line.startswith("impair ready"):
             raise RuntimeError(f"the impairment relay did not start: {line!r} {relay.stderr.read()[-2000:]}")
         sitl = start_sitl(cell.scenario, lockstep=cell.lockstep, app_port=relay_port,
-                          log_path=workdir / "sitl.log")
+                          log_path=workdir / "sitl.log", extra=_lockstep_sitl_args(cell, workdir))
         cmd = [sys.executable, "-m", "quad_offboard", "fly", "--connect", f"udpin://127.0.0.1:{app_port}",
                "--scenario", cell.scenario, "--headless", "--controller", cell.controller, "--output", cell.output,
                "--end", "hold", "--log", str(workdir / "log"), "--json", str(workdir / "fly.json")]

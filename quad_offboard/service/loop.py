@@ -27,7 +27,7 @@ from quad_offboard.service.outputs import NonFiniteSetpoint, Setpoint, encode_se
 from quad_offboard.service.recorder import TickRecorder
 from quad_offboard.service.result import EXIT_ERROR, EXIT_FAILSAFE, EXIT_LINK_LOST, FlightAbort
 from quad_offboard.service.state import FlightState
-from quad_offboard.service.supervisor import Trigger, check_command, check_state
+from quad_offboard.service.supervisor import Trigger, check_command, check_state, check_telemetry
 from quad_offboard.service.timing import FixedRateClock, GcGuard, PhaseLock, TimingStats
 from quad_offboard.sim.closed_loop import divergence
 from quad_offboard.vehicle.params import VehicleParams
@@ -122,6 +122,15 @@ class ControlLoop:
                 us = self._tick_usec(sample)
                 if self._last_tick_us is not None and us > self._last_tick_us:
                     self.tick_period_us = us - self._last_tick_us
+                    if phase in ("control", "takeoff") and \
+                            self.tick_period_us > self.cfg.safety.telemetry_timeout_s * 1e6:
+                        # a gap of simulated time between two ticks: the link was down that long while
+                        # the vehicle flew on (the watchdog sees no gap: its clock is the tick stamps)
+                        trig = check_telemetry({"tick stream (simulated time)": self.tick_period_us / 1e6},
+                                               self.cfg.safety)
+                        if trig is not None:
+                            flight.request_stop(trig, EXIT_FAILSAFE)
+                            phase = flight.phase
                 self._last_tick_us = us
                 self._answered_ms = int(sample.time_boot_ms)
             try:

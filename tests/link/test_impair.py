@@ -73,3 +73,32 @@ def test_a_2_s_blackout_in_real_time_fails_safe_and_keeps_every_log_row(tmp_path
     assert r.exit_code in (3, 4), r.message  # telemetry timeout: hold commanded (confirmed or not)
     assert r.failsafe is not None and r.failsafe.startswith("telemetry"), r.failsafe
     assert r.rows_lost == 0 and r.relay["down"]["blacked_out"] > 0
+
+
+def test_lockstep_blackouts_are_checked_and_known_in_scenario_time():
+    from quad_offboard.config import ConfigError
+    from sitl.config import LockstepConfig
+
+    ls = LockstepConfig(blackouts_s=((6.0, 0.5),))
+    assert not ls.in_blackout(None) and not ls.in_blackout(5.999)
+    assert ls.in_blackout(6.0) and ls.in_blackout(6.49) and not ls.in_blackout(6.5)
+    with pytest.raises(ConfigError, match="duration > 0"):
+        LockstepConfig(blackouts_s=((6.0, 0.0),))
+
+
+@pytest.mark.slow
+def test_lockstep_blackout_counted_in_simulated_time_fails_safe(tmp_path):
+    """A 0.5 s blackout in simulated time (quad-sitl --lockstep-blackout 6:0.5): the vehicle flies on by
+    itself for 125 ticks; fly sees the gap in the tick stamps, fails safe on its telemetry timeout (0.3 s)
+    and lands; a 0.2 s one is within the timeout and the flight completes. In wall time the same blackout
+    changed nothing in lockstep (the SITL waited)."""
+    short = fly_through_impairment(FaultCell(blackouts=((6.0, 0.2),), lockstep=True, scenario="circle",
+                                             duration_s=8, controller="fixed"), tmp_path / "short")
+    assert short.exit_code == 0 and short.completed and short.failsafe is None, short.message
+    long = fly_through_impairment(FaultCell(blackouts=((6.0, 0.5),), lockstep=True, scenario="circle",
+                                            duration_s=8, controller="fixed"), tmp_path / "long")
+    assert long.exit_code == 3, long.message
+    assert long.failsafe is not None and "tick stream (simulated time) none for 0.500 s" in long.failsafe
+    assert long.ended_safe and long.rows_lost == 0 and not long.crashed
+    log = (tmp_path / "long" / "sitl.log").read_text()
+    assert "link back at scenario t=6.504 s after 125 ticks without it" in log
