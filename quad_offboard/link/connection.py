@@ -19,15 +19,13 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from quad_offboard.link.signing import SigningState, share
 from quad_offboard.link.signing import enable as enable_signing
-from quad_offboard.link.stats import LinkStats, Subscription
+from quad_offboard.link.stats import LinkStats, Message, Subscription
 from quad_offboard.link.tlog import TlogWriter
 from quad_offboard.link.transport import LinkUrl, Transport, make_transport, parse_url
 
 log = logging.getLogger(__name__)
 
-Message = mavlink.MAVLink_message
 Listener = Callable[[Message], None]
-RATE_WINDOW_S = 2.0
 #: datagram senders remembered with their own parser (beyond it the oldest is forgotten)
 MAX_SENDERS = 16
 #: udpin: the autopilot's ids from a new address move the reply address only after this much silence

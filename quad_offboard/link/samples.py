@@ -3,27 +3,10 @@ the estimator's reset counter), the ages of its sources, and the quaternion to Z
 
 from __future__ import annotations
 
-import logging
 import math
 from dataclasses import dataclass
 
 import numpy as np
-from pymavlink.dialects.v20 import common as mavlink
-
-log = logging.getLogger(__name__)
-
-POSITION_SOURCES = ("LOCAL_POSITION_NED", "ODOMETRY")
-ATTITUDE_SOURCES = ("ATTITUDE", "ATTITUDE_QUATERNION", "ODOMETRY")
-#: ODOMETRY frames PX4 documents: pose in LOCAL_NED (or LOCAL_FRD), twist in BODY_FRD (or LOCAL_NED).
-ODOMETRY_POSE_FRAMES = (mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_LOCAL_FRD)
-ODOMETRY_TWIST_FRAMES = (mavlink.MAV_FRAME_BODY_FRD, mavlink.MAV_FRAME_LOCAL_NED)
-LANDED_STATES = {
-    mavlink.MAV_LANDED_STATE_UNDEFINED: "undefined",
-    mavlink.MAV_LANDED_STATE_ON_GROUND: "on_ground",
-    mavlink.MAV_LANDED_STATE_IN_AIR: "in_air",
-    mavlink.MAV_LANDED_STATE_TAKEOFF: "takeoff",
-    mavlink.MAV_LANDED_STATE_LANDING: "landing",
-}
 
 
 @dataclass(frozen=True)

@@ -5,10 +5,9 @@ and :class:`Subscription`, the async iterator over the messages of a
 from __future__ import annotations
 
 import asyncio
-import logging
 import time
 from collections import defaultdict, deque
-from collections.abc import Callable, Iterable
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
@@ -19,16 +18,9 @@ from quad_offboard.link.transport import Transport
 if TYPE_CHECKING:
     from quad_offboard.link.connection import MavlinkConnection
 
-log = logging.getLogger(__name__)
 
 Message = mavlink.MAVLink_message
-Listener = Callable[[Message], None]
 RATE_WINDOW_S = 2.0
-#: datagram senders remembered with their own parser (beyond it the oldest is forgotten)
-MAX_SENDERS = 16
-#: udpin: the autopilot's ids from a new address move the reply address only after this much silence
-#: from the old one (s)
-PEER_MOVE_AFTER_S = 2.0
 
 
 @dataclass

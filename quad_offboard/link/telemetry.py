@@ -39,12 +39,12 @@ LANDED_STATES = {
 }
 
 
-#: the messages that carry the state (each is taken only if newer than the last of its type)
 #: how far (ms) a state message may lag the newest stamp of any state message (an estimator's position
 #: output trails its attitude by a filter period or two; anything older is a replay or a stale queue)
 STALE_MS = 100
 #: silence of the state stream (s) after which a vehicle clock that went back is taken for a reboot
 REBOOT_SILENCE_S = 0.5
+#: the messages that carry the state (each is taken only if newer than the state it would replace)
 STATE_TYPES = frozenset({"LOCAL_POSITION_NED", "ATTITUDE", "ATTITUDE_QUATERNION", "ODOMETRY"})
 
 

@@ -4,11 +4,8 @@
 from __future__ import annotations
 
 import difflib
-import logging
 import termios
 from dataclasses import dataclass
-
-log = logging.getLogger(__name__)
 
 SCHEMES = ("udpin", "udpout", "tcp", "serial")
 #: udpin hosts that bind every interface (the app is then reachable from the whole network)
