@@ -11,7 +11,8 @@ The continuous state space is discretised *exactly* (matrix exponential, no forw
 two input holds:
 
 * ``"zoh"`` -- the input is constant over each period (exact for a sampled-data plant input that is
-  held), via :func:`scipy.signal.cont2discrete`;
+  held), the matrix exponential of the augmented system (what :func:`scipy.signal.cont2discrete`
+  computes for ``method="zoh"``, without importing scipy.signal: half a second of every start-up);
 * ``"foh"`` -- the input is linear between samples (exact for a piecewise-linear input, second-order
   accurate for a smooth one such as a measured state), via the block matrix exponential
   exp([[A, B, 0], [0, 0, I/h], [0, 0, 0]] h).
@@ -27,7 +28,6 @@ from typing import Literal
 
 import numpy as np
 import scipy.linalg
-import scipy.signal
 
 Hold = Literal["zoh", "foh"]
 
@@ -74,8 +74,11 @@ def numerator_output(num: Sequence[float], den: Sequence[float]) -> tuple[np.nda
 def zoh_matrices(A: np.ndarray, B: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
     """(Phi, Gamma) of the zero-order-hold discretisation x+ = Phi x + Gamma v (exact for held v)."""
     n, m = B.shape
-    Ad, Bd, _, _, _ = scipy.signal.cont2discrete((A, B, np.zeros((1, n)), np.zeros((1, m))), h, method="zoh")
-    return Ad, Bd
+    M = np.zeros((n + m, n + m))  # [[A, B], [0, 0]]: exp(h M) = [[Phi, Gamma], [0, I]]
+    M[:n, :n] = A
+    M[:n, n:] = B
+    E = scipy.linalg.expm(h * M)
+    return E[:n, :n], E[:n, n:]
 
 
 def foh_matrices(A: np.ndarray, B: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
