@@ -40,6 +40,8 @@ def build_parser() -> argparse.ArgumentParser:
                    "simulated seconds while the simulation goes on (repeatable)")
     p.add_argument("--lockstep-period", type=float, metavar="S", help="lockstep control period T in s "
                                                                       "(default 0.004)")
+    p.add_argument("--lockstep-spin", type=float, metavar="S", help="lockstep: poll for the client's answer "
+                   "up to S wall seconds before sleeping (default 0.002 with two or more CPUs, else 0)")
     p.add_argument("--speed", type=float, metavar="X", help="free-run X times faster than real time")
     p.add_argument("--rt-priority", type=int, metavar="N", help="run the simulation loop SCHED_FIFO at "
                    "priority N once started (1-99; needs root or CAP_SYS_NICE; default 0: ordinary)")
@@ -103,13 +105,14 @@ def resolve_config(args: argparse.Namespace) -> SitlConfig:
             raise ConfigError("--speed and --lockstep exclude each other: "
                               "in lockstep the client sets the pace")
         changes["speed"] = args.speed
-    if args.lockstep or args.lockstep_period is not None or args.lockstep_blackout:
+    if args.lockstep or args.lockstep_period is not None or args.lockstep_blackout or args.lockstep_spin is not None:
         ls = cfg.lockstep
         blackouts = ls.blackouts_s + tuple(_blackout(b) for b in args.lockstep_blackout)
         changes["lockstep"] = type(ls)(enabled=args.lockstep or ls.enabled,
                                        period_s=args.lockstep_period if args.lockstep_period is not None
                                        else ls.period_s, release_s=ls.release_s, keepalive_s=ls.keepalive_s,
-                                       blackouts_s=blackouts)
+                                       blackouts_s=blackouts,
+                                       spin_s=args.lockstep_spin if args.lockstep_spin is not None else ls.spin_s)
     links = dict(cfg.links)
     for name, bind, remote in (("offboard", args.offboard_port, args.offboard_remote),
                                ("gcs", args.gcs_port, args.gcs_remote)):

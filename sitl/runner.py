@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import logging
 import math
+import os
 import select
 import time
 from dataclasses import dataclass
@@ -311,11 +312,13 @@ class Sitl:
 
     # --- incoming -------------------------------------------------------------------------------------
 
-    def poll(self, timeout: float) -> None:
-        """Wait up to *timeout* s for datagrams and handle everything that arrived."""
+    def poll(self, timeout: float, spin_s: float = 0.0) -> None:
+        """Wait up to *timeout* s for datagrams and handle everything that arrived; with *spin_s*, poll
+        the sockets that long before sleeping (lockstep: the answer is usually a few hundred us away)."""
         socks = [ls.link for ls in self.links]
         try:
-            ready, _, _ = select.select(socks, [], [], max(0.0, timeout))
+            ready = _spin_select(socks, spin_s, timeout) if spin_s > 0.0 and timeout > 0.0 else \
+                select.select(socks, [], [], max(0.0, timeout))[0]
         except InterruptedError:
             return
         now = time.monotonic()
@@ -389,3 +392,18 @@ class Sitl:
                      f"max {pc.late_max_s * 1e3:.3f} ms overruns {pc.overruns}")
         return text
 
+
+def _spin_select(socks: list, spin_s: float, timeout: float) -> list:
+    """select() with a zero timeout until something is readable or *spin_s* has passed (yielding the CPU
+    between polls, so that a client on the same CPU still runs), then a sleeping select() for the rest of
+    *timeout*."""
+    start = time.monotonic()
+    end = start + min(spin_s, timeout)
+    while True:
+        ready = select.select(socks, [], [], 0.0)[0]
+        if ready:
+            return ready
+        now = time.monotonic()
+        if now >= end:
+            return select.select(socks, [], [], max(0.0, timeout - (now - start)))[0]
+        os.sched_yield()

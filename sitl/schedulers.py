@@ -140,6 +140,7 @@ def run_lockstep(sitl: Sitl, duration_s: float | None = None) -> None:
     st = sitl.ls
     keepalive = sitl.cfg.lockstep.keepalive_s
     end_us = None if duration_s is None else int(round(duration_s * 1e6))
+    spin = sitl.cfg.lockstep.spin_budget_s
     freeze_gc()
     realtime_priority(sitl.cfg.rt_priority)
     sitl.send_heartbeat()
@@ -181,7 +182,7 @@ def run_lockstep(sitl: Sitl, duration_s: float | None = None) -> None:
                     ls.bursts = True
         elif now - sitl.hb_wall >= keepalive:
             sitl.send_heartbeat()  # a slow client (e.g. 20 Hz setpoints) must not lose the vehicle
-        sitl.poll(min(st.keepalive_due - now, sitl.hb_wall + keepalive - now, 0.2))
+        sitl.poll(min(st.keepalive_due - now, sitl.hb_wall + keepalive - now, 0.2), spin)
 
 
 def lockstep_admits(sitl: Sitl, ls: LinkState, msg: mavlink.MAVLink_message, key: tuple[str, tuple[str, int]]) -> bool:

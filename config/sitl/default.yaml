@@ -62,6 +62,8 @@ lockstep:
   period_s: 0.004         # T: simulated time per setpoint (whole microseconds, >= 1 ms)
   release_s: 2.0          # a silent controlling client is released after this (wall s)
   keepalive_s: 1.0        # heartbeat + tick burst re-sent this often while waiting (wall s)
+  # spin_s: 0.002         # poll for the client's answer this long before sleeping (wall s); unset: 2 ms
+                          # with two or more CPUs, else 0 (or --lockstep-spin S); docs/lockstep.md "Waiting"
 
 # MAVLink parameters of the flavour by name (PARAM_SET changes them at run time), e.g.
 #   COM_OF_LOSS_T: 1.0    offboard loss timeout (s)

@@ -170,13 +170,17 @@ async def _listen_for_targets(stack: contextlib.AsyncExitStack, vehicle: Vehicle
     return handler
 
 
-def run(main: Any) -> Any:
+def run(main: Any, lockstep_spin_s: float = 0.0) -> Any:
     """Run the coroutine *main* on the event loop ``fly`` uses (select()-based: microsecond timer
-    resolution, docs/fly.md "Real-time loop"); ``asyncio.run`` works too, with millisecond wake-ups."""
-    from quad_offboard.service.timing import precise_event_loop
+    resolution, docs/fly.md "Real-time loop"; with *lockstep_spin_s* > 0, one that polls that long
+    before it sleeps, docs/lockstep.md "Waiting"); ``asyncio.run`` works too, with millisecond wake-ups."""
+    from functools import partial
 
+    from quad_offboard.service.timing import lockstep_event_loop, precise_event_loop
+
+    factory = partial(lockstep_event_loop, lockstep_spin_s) if lockstep_spin_s > 0.0 else precise_event_loop
     if hasattr(asyncio, "Runner"):
-        with asyncio.Runner(loop_factory=precise_event_loop) as runner:
+        with asyncio.Runner(loop_factory=factory) as runner:
             return runner.run(main)
     return asyncio.run(main)
 
@@ -199,8 +203,10 @@ def fly_request(req: FlyRequest) -> FlightResult:
                 raise
             return exc.result
 
+    from quad_offboard.service.timing import lockstep_spin_s
+
     try:
-        return run(main())
+        return run(main(), lockstep_spin_s(req.cfg.lockstep_spin_s) if req.lockstep else 0.0)
     except TimeoutError as exc:  # a link-level timeout that escaped the runner
         log.error("link timeout: %s", exc)
         raise SystemExit(EXIT_LINK_LOST) from exc

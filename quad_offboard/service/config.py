@@ -71,6 +71,9 @@ class FlyConfig:
     #: is taken out of the state the controller sees (``rebase``, quad_offboard/service/estimator.py), or
     #: flown as it comes (``ignore``: the jump becomes a tracking error).
     estimator_reset: Literal["rebase", "ignore"] = "rebase"
+    #: Lockstep: poll the link for the SITL's next tick up to this long (wall s) before sleeping; None:
+    #: 2 ms with two or more CPUs, else 0 (service/timing.py, docs/lockstep.md "Waiting").
+    lockstep_spin_s: float | None = None
     takeoff: TakeoffConfig = field(default_factory=TakeoffConfig)
     safety: SafetyConfig = field(default_factory=SafetyConfig)
     limits: OutputLimits = field(default_factory=OutputLimits)
@@ -85,6 +88,8 @@ class FlyConfig:
         if not 0.0 <= self.delay_compensation_min_ms <= 1000.0:
             raise ConfigError("delay_compensation_min_ms: must be in [0, 1000], got "
                               f"{self.delay_compensation_min_ms:g}")
+        if self.lockstep_spin_s is not None and not 0.0 <= self.lockstep_spin_s <= 0.1:
+            raise ConfigError(f"lockstep_spin_s: {self.lockstep_spin_s:g} s is outside [0, 0.1] (0: never poll)")
         if self.telemetry_hz <= 0:
             raise ConfigError(f"telemetry_hz: must be positive, got {self.telemetry_hz:g}")
         if self.prearm_stream_s < 1.0:

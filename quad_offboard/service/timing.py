@@ -14,6 +14,12 @@ the deadline and then yields with ``asyncio.sleep(0)`` (each yield polls the soc
 arrives meanwhile is still handled) until the deadline. Measured at 250 Hz on the 2-core development
 machine: select + 0.3 ms spin p50 0.003 ms / p99 0.02-1.0 ms at about 6 % of a core, against epoll +
 ``asyncio.sleep`` p50 0.66 ms / p99 1.2-4.8 ms (and epoll + 1 ms spin: p99 similar, 22 % of a core).
+
+Lockstep has no deadlines: each tick waits for the SITL's answer, a few hundred microseconds away. A
+process asleep in ``select`` is woken 50-150 us after its datagram arrives on this kind of machine (a
+virtual CPU that halted when idle), twice per tick. :func:`lockstep_event_loop` builds the loop on
+:class:`PollingSelector`, which polls the sockets for up to ``spin_s`` before it sleeps (the SITL's
+``lockstep.spin_s`` is the same on its side; docs/lockstep.md "Waiting").
 """
 
 from __future__ import annotations
@@ -25,6 +31,7 @@ import math
 import os
 import selectors
 import sys
+import time
 from array import array
 from dataclasses import dataclass, field
 
@@ -39,6 +46,54 @@ SPIN_S_COARSE = 0.0012
 def precise_event_loop() -> asyncio.AbstractEventLoop:
     """A selector event loop on ``select.select`` (microsecond timeouts, see the module docstring)."""
     return asyncio.SelectorEventLoop(selectors.SelectSelector())
+
+
+class PollingSelector(selectors.SelectSelector):
+    """``select.select`` that polls (zero timeout, yielding the CPU in between, so a peer process on the
+    same CPU still runs) for up to *spin_s* before it sleeps for the rest of the timeout."""
+
+    def __init__(self, spin_s: float) -> None:
+        super().__init__()
+        self.spin_s = spin_s
+
+    def select(self, timeout: float | None = None) -> list:
+        if self.spin_s <= 0.0 or (timeout is not None and timeout <= 0.0):
+            return super().select(timeout)
+        start = time.monotonic()
+        budget = self.spin_s if timeout is None else min(self.spin_s, timeout)
+        while True:
+            ready = super().select(0)
+            if ready:
+                return ready
+            waited = time.monotonic() - start
+            if waited >= budget:
+                return super().select(None if timeout is None else max(0.0, timeout - waited))
+            os.sched_yield()
+
+
+#: Lockstep polling budget before sleeping, with two or more usable CPUs (wall s).
+LOCKSTEP_SPIN_S = 0.002
+
+
+def usable_cpus() -> int:
+    """CPUs this process may run on (its affinity mask)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
+
+
+def lockstep_spin_s(configured: float | None) -> float:
+    """The lockstep polling budget: *configured*, or :data:`LOCKSTEP_SPIN_S` with two or more CPUs (one
+    CPU: 0, a poller would only take the time the SITL needs)."""
+    if configured is not None:
+        return configured
+    return LOCKSTEP_SPIN_S if usable_cpus() >= 2 else 0.0
+
+
+def lockstep_event_loop(spin_s: float) -> asyncio.AbstractEventLoop:
+    """The event loop of a lockstep flight: :class:`PollingSelector` with *spin_s*."""
+    return asyncio.SelectorEventLoop(PollingSelector(spin_s))
 
 
 def default_spin_s(loop: asyncio.AbstractEventLoop) -> float:

@@ -8,6 +8,7 @@ The rate-input plant used behind an autopilot's rate loop has state
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -26,10 +27,13 @@ OUTPUT_NAMES = ("z", "y", "x", "psi")
 
 
 def rotation_matrix(phi: float, theta: float, psi: float) -> np.ndarray:
-    """R of eq. 1: maps body-frame vectors to the inertial frame (ZYX Euler angles)."""
-    cf, sf = np.cos(phi), np.sin(phi)
-    ct, st = np.cos(theta), np.sin(theta)
-    cp, sp = np.cos(psi), np.sin(psi)
+    """R of eq. 1: maps body-frame vectors to the inertial frame (ZYX Euler angles).
+
+    Scalar angles in ``math`` (the same values as numpy's ufuncs, a tenth of their cost on scalars:
+    this runs several times per tick in the SITL and in ``fly``)."""
+    cf, sf = math.cos(phi), math.sin(phi)
+    ct, st = math.cos(theta), math.sin(theta)
+    cp, sp = math.cos(psi), math.sin(psi)
     return np.array(
         [
             [ct * cp, -cf * sp + sf * st * cp, sf * sp + cf * st * cp],
@@ -142,16 +146,16 @@ def rk4_step(f, x: np.ndarray, dt: float) -> np.ndarray:
 def body_rates_to_euler_rates(phi: float, theta: float, pqr: np.ndarray) -> np.ndarray:
     """[p, q, r] (body) -> [phid, thetad, psid] for ZYX Euler angles."""
     p_, q_, r_ = pqr
-    sf, cf = np.sin(phi), np.cos(phi)
-    ct, tt = np.cos(theta), np.tan(theta)
+    sf, cf = math.sin(phi), math.cos(phi)
+    ct, tt = math.cos(theta), np.tan(theta)  # numpy's tan: math.tan differs from it in the last bit
     return np.array([p_ + (q_ * sf + r_ * cf) * tt, q_ * cf - r_ * sf, (q_ * sf + r_ * cf) / ct])
 
 
 def euler_rates_to_body_rates(phi: float, theta: float, euler_rates: np.ndarray) -> np.ndarray:
     """[phid, thetad, psid] -> [p, q, r] (body) for ZYX Euler angles."""
     phid, thetad, psid = euler_rates
-    sf, cf = np.sin(phi), np.cos(phi)
-    st, ct = np.sin(theta), np.cos(theta)
+    sf, cf = math.sin(phi), math.cos(phi)
+    st, ct = math.sin(theta), math.cos(theta)
     return np.array([phid - psid * st, thetad * cf + psid * sf * ct, -thetad * sf + psid * cf * ct])
 
 
