@@ -270,7 +270,9 @@ class Sitl:
     def send_due_streams(self, with_burst: bool = False) -> None:
         """The streams due at the current simulated time, one batch per link (packed into few
         datagrams); with *with_burst*, the lockstep tick burst follows on the links that get it."""
-        for ls in self.links:
+        # the links with the tick burst first: the client waiting for it is the clock; the others
+        # only get their streams, which may as well follow (order between links is free)
+        for ls in sorted(self.links, key=_burst_last) if with_burst else self.links:
             msgs = self._due(ls)
             if with_burst and ls.bursts:
                 msgs += [self.build(ls.link, msg_id) for msg_id in ls.streams.burst()]
@@ -391,6 +393,10 @@ class Sitl:
             text += (f"; pacing late mean {pc.late_mean_s * 1e3:.3f} ms p99 {pc.late_p99_s * 1e3:.3f} ms "
                      f"max {pc.late_max_s * 1e3:.3f} ms overruns {pc.overruns}")
         return text
+
+
+def _burst_last(ls: LinkState) -> bool:
+    return not ls.bursts
 
 
 def _spin_select(socks: list, spin_s: float, timeout: float) -> list:

@@ -184,7 +184,7 @@ class TruthVehicle:
         """Advance the truth by *dt* seconds with the wrench *u_cmd* = [F_z, M_x, M_y, M_z] commanded
         (held over dt, integrated in sub-steps of at most 1 / physics_rate_hz)."""
         u_cmd = np.ascontiguousarray(u_cmd, dtype=float)
-        if u_cmd.shape != (4,) or not np.all(np.isfinite(u_cmd)):
+        if u_cmd.shape != (4,) or not all(map(math.isfinite, u_cmd.tolist())):
             raise ValueError(f"u_cmd must be 4 finite numbers [F_z, M_x, M_y, M_z], got {u_cmd.tolist()}")
         if not dt > 0:
             raise ValueError(f"dt must be positive, got {dt}")
