@@ -12,7 +12,10 @@ figure is printed beside the plain (readable) path's, measured in the same run, 
   seconds per wall second of the loop itself (designs, references and compilation excluded);
 * ``batch_vehicle_seconds_per_s``: N vehicles (default 1000) of the circle in one batch
   (:mod:`quad_offboard.sim.batch`), over every core;
-* ``lockstep_mavlink_realtime_factor``: ``fly --lockstep`` against ``quad-sitl --lockstep`` over loopback;
+* ``lockstep_mavlink_realtime_factor``: ``fly --lockstep`` against ``quad-sitl --lockstep`` over loopback,
+  simulated seconds per wall second of the controlled flight (first to last controller tick: the loop
+  itself, both processes' start-up and the handshake excluded); ``lockstep_session_realtime_factor``
+  is the whole session's (``fly`` start-up, take-off and engagement included);
 * ``realtime_jitter_p99_ms``, ``realtime_latency_p99_ms``: ``fly`` at 250 Hz in real time against the
   SITL (wake-up jitter against the absolute deadlines, telemetry-to-setpoint latency);
 * ``fly_peak_rss_mb``: the peak resident memory of that ``fly`` process;
@@ -226,7 +229,10 @@ def bench_lockstep(duration: float) -> dict[str, Any]:
     flown = float(doc.get("flown_s") or doc.get("duration_s") or duration) if doc else duration
     # the simulated time of the whole session (take-off climb and engagement included) per wall second
     sim_s = doc.get("sim_time_s") if doc else None
-    return {"lockstep_mavlink_realtime_factor": (sim_s or flown) / r["wall_s"] if r["exit_code"] == 0 else None,
+    ok = r["exit_code"] == 0
+    loop_factor = doc.get("timing", {}).get("realtime_factor") if doc else None
+    return {"lockstep_mavlink_realtime_factor": loop_factor if ok else None,
+            "lockstep_session_realtime_factor": (sim_s or flown) / r["wall_s"] if ok else None,
             "lockstep_exit_code": r["exit_code"], "lockstep_wall_s": r["wall_s"],
             "lockstep_rms_error_last4s_m": doc.get("rms_error_last4s_m") if doc else None,
             **({"lockstep_stderr": r["stderr"]} if r["exit_code"] else {})}

@@ -4,12 +4,12 @@ unknown keys and bad values are reported with the file, the key and a did-you-me
 from __future__ import annotations
 
 import dataclasses
-import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
 from quad_offboard.config import ConfigError, build_dataclass, load_yaml, resolve_config
+from quad_offboard.link.polling import default_spin_s
 from sitl.endpoint import parse_hostport
 from sitl.flight_control import FlightControlGains, gains_from_dict
 from sitl.streams import stream_rates_from_config
@@ -54,9 +54,9 @@ class LockstepConfig:
     #: (the autopilot's offboard-loss failsafe included): a lost link counted in ticks, not in wall time.
     blackouts_s: tuple[tuple[float, float], ...] = ()
     #: wait for the client's answer by polling the sockets for up to this long (wall s) before sleeping
-    #: in ``select``: a sleeping process is woken 50-150 us after the datagram arrives on this kind of
-    #: machine, twice per tick, as long as both sides' work. None: 2 ms when the process may run on two
-    #: or more CPUs, else 0 (a poller would take the CPU its client needs). docs/lockstep.md "Waiting".
+    #: in ``select`` (quad_offboard/link/polling.py: a sleeping process is woken 50-150 us late on this
+    #: kind of machine, twice per tick; polling stops while another task wants the CPU). None: 2 ms when
+    #: the process may run on two or more CPUs, else 0. docs/lockstep.md "Waiting".
     spin_s: float | None = None
 
     def __post_init__(self) -> None:
@@ -69,9 +69,7 @@ class LockstepConfig:
     @property
     def spin_budget_s(self) -> float:
         """The polling budget in use (``spin_s``, or its default for this machine)."""
-        if self.spin_s is not None:
-            return self.spin_s
-        return DEFAULT_SPIN_S if usable_cpus() >= 2 else 0.0
+        return default_spin_s(self.spin_s)
         for start, dur in self.blackouts_s:
             if not (start >= 0 and dur > 0):
                 raise ConfigError(f"lockstep.blackouts_s: ({start}, {dur}) needs start >= 0 and duration > 0 (s)")
@@ -79,18 +77,6 @@ class LockstepConfig:
     def in_blackout(self, scenario_t: float | None) -> bool:
         """Is scenario time *scenario_t* (None: not started) inside a blackout window?"""
         return scenario_t is not None and any(s <= scenario_t < s + d for s, d in self.blackouts_s)
-
-
-#: lockstep.spin_s when not set and two CPUs are usable (wall s)
-DEFAULT_SPIN_S = 0.002
-
-
-def usable_cpus() -> int:
-    """CPUs this process may run on (its affinity mask, not the machine's count)."""
-    try:
-        return len(os.sched_getaffinity(0))
-    except (AttributeError, OSError):
-        return os.cpu_count() or 1
 
 
 def check_period(period_s: float, where: str) -> int:

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import logging
 import math
-import os
 import select
 import time
 from dataclasses import dataclass
@@ -22,6 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from quad_offboard.link.polling import SpinWait
 from quad_offboard.link.signing import key_id, load_key
 from quad_offboard.scenario import Scenario, TruthSpec, scenario_fingerprint
 from quad_offboard.vehicle.params import VehicleParams
@@ -109,6 +109,7 @@ class Sitl:
         self.engaged_at_us: int | None = None
         self.pacing = PacingStats()
         self.ls = LockstepState()
+        self._spin: SpinWait | None = None  # lockstep: polling before sleeping (Sitl.poll)
         self._snap: Snapshot | None = None
         self._prev_armed = False
         self.blackbox = BlackBox(self.period_us / 1e6)
@@ -319,8 +320,13 @@ class Sitl:
         the sockets that long before sleeping (lockstep: the answer is usually a few hundred us away)."""
         socks = [ls.link for ls in self.links]
         try:
-            ready = _spin_select(socks, spin_s, timeout) if spin_s > 0.0 and timeout > 0.0 else \
-                select.select(socks, [], [], max(0.0, timeout))[0]
+            if spin_s > 0.0:
+                if self._spin is None or self._spin.spin_s != spin_s:
+                    self._spin = SpinWait(spin_s)
+                ready = self._spin.wait(lambda: select.select(socks, [], [], 0.0)[0],
+                                        lambda t: select.select(socks, [], [], t)[0], max(0.0, timeout))
+            else:
+                ready = select.select(socks, [], [], max(0.0, timeout))[0]
         except InterruptedError:
             return
         now = time.monotonic()
@@ -397,19 +403,3 @@ class Sitl:
 
 def _burst_last(ls: LinkState) -> bool:
     return not ls.bursts
-
-
-def _spin_select(socks: list, spin_s: float, timeout: float) -> list:
-    """select() with a zero timeout until something is readable or *spin_s* has passed (yielding the CPU
-    between polls, so that a client on the same CPU still runs), then a sleeping select() for the rest of
-    *timeout*."""
-    start = time.monotonic()
-    end = start + min(spin_s, timeout)
-    while True:
-        ready = select.select(socks, [], [], 0.0)[0]
-        if ready:
-            return ready
-        now = time.monotonic()
-        if now >= end:
-            return select.select(socks, [], [], max(0.0, timeout - (now - start)))[0]
-        os.sched_yield()

@@ -37,6 +37,7 @@ SITL_MAY_IMPORT = (
     "quad_offboard.control.px4",
     "quad_offboard.interfaces",
     "quad_offboard.link.signing",
+    "quad_offboard.link.polling",
 )
 
 #: What those layers may pull in at run time, besides themselves: the package ``__init__`` files

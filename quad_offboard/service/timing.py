@@ -31,11 +31,13 @@ import math
 import os
 import selectors
 import sys
-import time
 from array import array
 from dataclasses import dataclass, field
 
 import numpy as np
+
+from quad_offboard.link import polling
+from quad_offboard.link.polling import SpinWait
 
 #: Spin margin before a deadline on a loop whose selector has microsecond timeouts (select.select).
 SPIN_S_PRECISE = 0.0003
@@ -49,46 +51,22 @@ def precise_event_loop() -> asyncio.AbstractEventLoop:
 
 
 class PollingSelector(selectors.SelectSelector):
-    """``select.select`` that polls (zero timeout, yielding the CPU in between, so a peer process on the
-    same CPU still runs) for up to *spin_s* before it sleeps for the rest of the timeout."""
+    """``select.select`` that polls for up to *spin_s* before it sleeps (:class:`~quad_offboard.link.
+    polling.SpinWait`: yielding between polls, and not polling while another task wants the CPU)."""
 
     def __init__(self, spin_s: float) -> None:
         super().__init__()
-        self.spin_s = spin_s
+        self.spin = SpinWait(spin_s)
+        self._poll = lambda: super(PollingSelector, self).select(0)
+        self._sleep = super().select
 
     def select(self, timeout: float | None = None) -> list:
-        if self.spin_s <= 0.0 or (timeout is not None and timeout <= 0.0):
-            return super().select(timeout)
-        start = time.monotonic()
-        budget = self.spin_s if timeout is None else min(self.spin_s, timeout)
-        while True:
-            ready = super().select(0)
-            if ready:
-                return ready
-            waited = time.monotonic() - start
-            if waited >= budget:
-                return super().select(None if timeout is None else max(0.0, timeout - waited))
-            os.sched_yield()
-
-
-#: Lockstep polling budget before sleeping, with two or more usable CPUs (wall s).
-LOCKSTEP_SPIN_S = 0.002
-
-
-def usable_cpus() -> int:
-    """CPUs this process may run on (its affinity mask)."""
-    try:
-        return len(os.sched_getaffinity(0))
-    except (AttributeError, OSError):
-        return os.cpu_count() or 1
+        return self.spin.wait(self._poll, self._sleep, timeout)
 
 
 def lockstep_spin_s(configured: float | None) -> float:
-    """The lockstep polling budget: *configured*, or :data:`LOCKSTEP_SPIN_S` with two or more CPUs (one
-    CPU: 0, a poller would only take the time the SITL needs)."""
-    if configured is not None:
-        return configured
-    return LOCKSTEP_SPIN_S if usable_cpus() >= 2 else 0.0
+    """The lockstep polling budget: *configured*, or 2 ms with two or more CPUs (one CPU: 0)."""
+    return polling.default_spin_s(configured)
 
 
 def lockstep_event_loop(spin_s: float) -> asyncio.AbstractEventLoop:

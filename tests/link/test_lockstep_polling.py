@@ -14,10 +14,10 @@ import time
 import pytest
 
 from quad_offboard.config import ConfigError
+from quad_offboard.link.polling import DEFAULT_SPIN_S, SpinWait
 from quad_offboard.service.config import FlyConfig
-from quad_offboard.service.timing import LOCKSTEP_SPIN_S, PollingSelector, lockstep_event_loop, lockstep_spin_s
-from sitl.config import DEFAULT_SPIN_S, LockstepConfig
-from sitl.runner import _spin_select
+from quad_offboard.service.timing import PollingSelector, lockstep_event_loop, lockstep_spin_s
+from sitl.config import LockstepConfig
 
 
 @pytest.fixture
@@ -39,18 +39,22 @@ def _send_later(sock: socket.socket, to, delay_s: float) -> threading.Thread:
 
 
 @pytest.mark.parametrize("spin_s", [0.0, 0.05])
-def test_sitl_spin_select_returns_the_socket_that_became_readable(pair, spin_s):
+def test_spin_wait_returns_the_socket_that_became_readable(pair, spin_s):
     a, b = pair
     t = _send_later(a, b.getsockname(), 0.01)
-    ready = _spin_select([b], spin_s, 2.0) if spin_s else select.select([b], [], [], 2.0)[0]
+    ready = SpinWait(spin_s).wait(lambda: select.select([b], [], [], 0)[0],
+                                  lambda t: select.select([b], [], [], t)[0], 2.0)
     t.join()
     assert ready == [b]
     assert b.recv(10) == b"x"
 
 
-def test_sitl_spin_select_sleeps_after_its_budget_and_honours_the_timeout(pair):
+def test_spin_wait_sleeps_after_its_budget_and_honours_the_timeout(pair):
     _, b = pair
-    assert _spin_select([b], 0.001, 0.02) == []  # nothing came: polled 1 ms, slept the rest, empty
+    sw = SpinWait(0.001)
+    t0 = time.monotonic()
+    assert sw.wait(lambda: select.select([b], [], [], 0)[0], lambda t: select.select([b], [], [], t)[0], 0.02) == []
+    assert time.monotonic() - t0 >= 0.02  # nothing came: polled 1 ms, slept the rest, empty
 
 
 def test_polling_selector_wakes_for_data_arriving_while_polling_and_after(pair):
@@ -89,10 +93,27 @@ def test_a_lockstep_event_loop_runs_coroutines_and_timers():
 
 def test_the_polling_budgets_are_checked_configuration():
     assert lockstep_spin_s(0.0) == 0.0 and lockstep_spin_s(0.001) == 0.001
-    assert lockstep_spin_s(None) in (0.0, LOCKSTEP_SPIN_S)
+    assert lockstep_spin_s(None) in (0.0, DEFAULT_SPIN_S)
     assert LockstepConfig(spin_s=0.0).spin_budget_s == 0.0
     assert LockstepConfig().spin_budget_s in (0.0, DEFAULT_SPIN_S)
     with pytest.raises(ConfigError, match="lockstep.spin_s"):
         LockstepConfig(spin_s=-1.0)
     with pytest.raises(ConfigError, match="lockstep_spin_s"):
         FlyConfig(lockstep_spin_s=5.0)
+
+
+def test_polling_backs_off_while_another_task_wants_the_cpu():
+    """A yield that returns late (the CPU went elsewhere) stops the polling and leaves it off."""
+    sw = SpinWait(0.05)
+    calls = []
+
+    def poll():
+        calls.append(time.monotonic())
+        if len(calls) == 2:
+            time.sleep(0.001)  # as if the yield before this poll had run another task for 1 ms
+        return []
+
+    assert sw.wait(poll, lambda t: ["slept"], 1.0) == ["slept"]
+    assert sw.contended == 1 and sw.backoff > 0 and len(calls) <= 3
+    calls.clear()
+    assert sw.wait(poll, lambda t: ["slept"], 1.0) == ["slept"] and calls == []  # backing off: no poll
