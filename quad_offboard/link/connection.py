@@ -228,12 +228,13 @@ class MavlinkConnection:
             parser.expected_length = mavlink.HEADER_LEN_V1 + 2
             parser.have_prefix_error = False
         for msg in msgs:
-            if msg.get_type() == "BAD_DATA":
+            mtype = msg.get_type()
+            if mtype == "BAD_DATA":
                 self.stats.parse_errors += 1
                 continue
             if sender is not None and self.transport is not None and not self._accept_from(sender, msg, now):
                 self.stats.foreign_rx += 1
-                if msg.get_type() == "HEARTBEAT" and msg.get_srcComponent() == 1 and \
+                if mtype == "HEARTBEAT" and msg.get_srcComponent() == 1 and \
                         msg.autopilot != mavlink.MAV_AUTOPILOT_INVALID and len(self.stats.foreign_autopilots) < 64:
                     self.stats.foreign_autopilots.setdefault((msg.get_srcSystem(), 1), int(msg.autopilot))
                 continue
@@ -245,9 +246,10 @@ class MavlinkConnection:
                     listener(msg)
                 except Exception:
                     self.stats.listener_errors += 1
-                    log.exception("listener %r failed on %s", listener, msg.get_type())
-            for sub in list(self._subscriptions):
-                sub._offer(msg)
+                    log.exception("listener %r failed on %s", listener, mtype)
+            if self._subscriptions:
+                for sub in list(self._subscriptions):
+                    sub._offer(msg)
 
     def add_listener(self, callback: Listener) -> Callable[[], None]:
         """Call ``callback(msg)`` for every received message; returns a function that removes it."""

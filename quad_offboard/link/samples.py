@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -36,23 +37,26 @@ class TelemetrySample:
         return self.position_time_boot_ms == self.attitude_time_boot_ms
 
 
-@dataclass(frozen=True)
-class _Position:
+class _Position(NamedTuple):
+    """The newest position: floats, not arrays (one tiny numpy array per field and message cost more than
+    the rest of the intake; :meth:`TelemetryState.sample` builds the one array x_p)."""
+
     time_boot_ms: int
     time_local: float
     source: str
-    pos: np.ndarray
-    vel: np.ndarray
+    pos: tuple[float, float, float]
+    vel: tuple[float, float, float]
     reset_counter: int | None = None
 
 
-@dataclass(frozen=True)
-class _Attitude:
+class _Attitude(NamedTuple):
+    """The newest attitude, as floats (see :class:`_Position`)."""
+
     time_boot_ms: int
     time_local: float
     source: str
-    euler: np.ndarray  # phi, theta, psi
-    body_rates: np.ndarray  # p, q, r
+    euler: tuple[float, float, float]  # phi, theta, psi
+    body_rates: tuple[float, float, float]  # p, q, r
 
 
 def quaternion_to_euler(q_wxyz: np.ndarray | list[float]) -> np.ndarray:
@@ -61,12 +65,42 @@ def quaternion_to_euler(q_wxyz: np.ndarray | list[float]) -> np.ndarray:
     Written out in ``math`` (normalised first, the pitch argument clamped at the poles) rather than
     with scipy's ``Rotation``: this runs for every attitude message, and scipy's object costs about
     100 us a call against about 2 us here; the result equals ``Rotation.as_euler("ZYX")``."""
-    w, x, y, z = (float(v) for v in q_wxyz)
+    return np.array(euler_from_quaternion(*q_wxyz))
+
+
+def euler_from_quaternion(w: float, x: float, y: float, z: float) -> tuple[float, float, float]:
+    """:func:`quaternion_to_euler` as a tuple of floats (the telemetry's intake: no array)."""
+    w, x, y, z = float(w), float(x), float(y), float(z)
     n = math.sqrt(w * w + x * x + y * y + z * z)
     if not n > 0.0 or not math.isfinite(n):
-        return np.array([math.nan, math.nan, math.nan])
+        return (math.nan, math.nan, math.nan)
     w, x, y, z = w / n, x / n, y / n, z / n
     roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
     pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
     yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-    return np.array([roll, pitch, yaw])
+    return (roll, pitch, yaw)
+
+
+def euler_rates(phi: float, theta: float, p: float, q: float, r: float) -> tuple[float, float, float]:
+    """Body rates [p, q, r] -> ZYX Euler-angle rates [phid, thetad, psid] (the kinematics under eq. 1),
+    on floats: :func:`quad_offboard.vehicle.body_rates_to_euler_rates` operation for operation (the
+    same products and sums in the same order, ``math.sin``/``math.cos`` equal numpy's; the tangent is
+    numpy's, which ``math.tan`` is not always equal to), so x_p is bit for bit what that gives."""
+    sf, cf = math.sin(phi), math.cos(phi)
+    ct, tt = math.cos(theta), float(np.tan(theta))
+    return (p + (q * sf + r * cf) * tt, q * cf - r * sf, (q * sf + r * cf) / ct)
+
+
+def body_to_ned(phi: float, theta: float, psi: float, v: tuple[float, float, float]) -> list[float]:
+    """R(phi, theta, psi) v of eq. 1 (body -> inertial): R's entries as
+    :func:`quad_offboard.vehicle.rotation_matrix` forms them, on floats, and numpy's matrix product (whose
+    summation order is BLAS's, with fused multiply-adds: no sum of products in Python equals it), so the
+    result is bit for bit ``rotation_matrix(phi, theta, psi) @ v``."""
+    cf, sf = math.cos(phi), math.sin(phi)
+    ct, st = math.cos(theta), math.sin(theta)
+    cp, sp = math.cos(psi), math.sin(psi)
+    rot = np.array((ct * cp, -cf * sp + sf * st * cp, sf * sp + cf * st * cp,
+                    ct * sp, cf * cp + sf * st * sp, -sf * cp + cf * st * sp,
+                    -st, sf * ct, cf * ct)).reshape(3, 3)
+    # np.dot is the same BLAS matrix-vector product as ``@`` (checked equal bit for bit) at half the cost
+    return np.dot(rot, np.array(v, float)).tolist()

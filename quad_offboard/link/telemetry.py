@@ -19,9 +19,16 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from quad_offboard.link.connection import MavlinkConnection, Message
-from quad_offboard.link.samples import SourceAge, TelemetrySample, _Attitude, _Position, quaternion_to_euler
+from quad_offboard.link.samples import (
+    SourceAge,
+    TelemetrySample,
+    _Attitude,
+    _Position,
+    body_to_ned,
+    euler_from_quaternion,
+    euler_rates,
+)
 from quad_offboard.link.session import AutopilotSession
-from quad_offboard.vehicle import body_rates_to_euler_rates, rotation_matrix
 
 log = logging.getLogger(__name__)
 
@@ -97,23 +104,22 @@ class TelemetryState:
         now = time.monotonic() if now is None else now
         if mtype in STATE_TYPES and (self._absurd(mtype, msg) or self._out_of_order(mtype, msg, now)):
             return
-        if mtype == "LOCAL_POSITION_NED":
-            tb = int(msg.time_boot_ms)
-            self._position = _Position(tb, now, mtype, np.array([msg.x, msg.y, msg.z], float),
-                                       np.array([msg.vx, msg.vy, msg.vz], float))
-        elif mtype == "ATTITUDE":
-            tb = int(msg.time_boot_ms)
-            self._attitude = _Attitude(tb, now, mtype, np.array([msg.roll, msg.pitch, msg.yaw], float),
-                                       np.array([msg.rollspeed, msg.pitchspeed, msg.yawspeed], float))
-        elif mtype == "ATTITUDE_QUATERNION":
-            tb = int(msg.time_boot_ms)
-            self._attitude = _Attitude(tb, now, mtype, quaternion_to_euler([msg.q1, msg.q2, msg.q3, msg.q4]),
-                                       np.array([msg.rollspeed, msg.pitchspeed, msg.yawspeed], float))
-        elif mtype == "ODOMETRY":
+        if mtype == "ODOMETRY":  # first: the lockstep SITL's and PX4's state message
             if not self._take_odometry(msg, now):
                 return
             self.odometry_usec = int(msg.time_usec)
             tb = int(msg.time_usec // 1000)
+        elif mtype == "LOCAL_POSITION_NED":
+            tb = int(msg.time_boot_ms)
+            self._position = _Position(tb, now, mtype, (msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz))
+        elif mtype == "ATTITUDE":
+            tb = int(msg.time_boot_ms)
+            self._attitude = _Attitude(tb, now, mtype, (msg.roll, msg.pitch, msg.yaw),
+                                       (msg.rollspeed, msg.pitchspeed, msg.yawspeed))
+        elif mtype == "ATTITUDE_QUATERNION":
+            tb = int(msg.time_boot_ms)
+            self._attitude = _Attitude(tb, now, mtype, euler_from_quaternion(msg.q1, msg.q2, msg.q3, msg.q4),
+                                       (msg.rollspeed, msg.pitchspeed, msg.yawspeed))
         elif mtype == "EXTENDED_SYS_STATE":
             self.landed_state = LANDED_STATES.get(msg.landed_state, "undefined")
             self.counts[mtype] += 1
@@ -133,6 +139,30 @@ class TelemetryState:
         self._check_tick(now)
 
     def _absurd(self, mtype: str, msg: Message) -> bool:
+        """:meth:`_absurd_values`, answered at once for a message whose every value is in range (each
+        comparison ``-b <= v <= b`` is false for NaN and infinities, the quaternion's norm is the same sum):
+        only a message that fails it is looked at value by value, for the count and the message."""
+        if mtype == "ODOMETRY" and len(msg.q) == 4:
+            q0, q1, q2, q3 = msg.q
+            norm = math.sqrt(sum((q0 * q0, q1 * q1, q2 * q2, q3 * q3)))
+            if 0.5 <= norm <= 2.0 and -1e6 <= msg.x <= 1e6 and -1e6 <= msg.y <= 1e6 and -1e6 <= msg.z <= 1e6 \
+                    and -1e3 <= msg.vx <= 1e3 and -1e3 <= msg.vy <= 1e3 and -1e3 <= msg.vz <= 1e3 \
+                    and -2.0 <= q0 <= 2.0 and -2.0 <= q1 <= 2.0 and -2.0 <= q2 <= 2.0 and -2.0 <= q3 <= 2.0 \
+                    and -100.0 <= msg.rollspeed <= 100.0 and -100.0 <= msg.pitchspeed <= 100.0 \
+                    and -100.0 <= msg.yawspeed <= 100.0:
+                return False
+        elif mtype == "ATTITUDE":
+            if -100.0 <= msg.roll <= 100.0 and -100.0 <= msg.pitch <= 100.0 and -100.0 <= msg.yaw <= 100.0 \
+                    and -100.0 <= msg.rollspeed <= 100.0 and -100.0 <= msg.pitchspeed <= 100.0 \
+                    and -100.0 <= msg.yawspeed <= 100.0:
+                return False
+        elif mtype == "LOCAL_POSITION_NED":
+            if -1e6 <= msg.x <= 1e6 and -1e6 <= msg.y <= 1e6 and -1e6 <= msg.z <= 1e6 \
+                    and -1e3 <= msg.vx <= 1e3 and -1e3 <= msg.vy <= 1e3 and -1e3 <= msg.vz <= 1e3:
+                return False
+        return self._absurd_values(mtype, msg)
+
+    def _absurd_values(self, mtype: str, msg: Message) -> bool:
         """A state message with a non-finite value, or one no flying vehicle has (a corrupted frame with
         a valid CRC, a forged or buggy sender): dropped and counted in ``rejected``, so one bad datagram
         costs one sample, not the flight (a stream of them starves the state: the telemetry watchdog
@@ -201,19 +231,24 @@ class TelemetryState:
         return confirmed
 
     def _rejected_stamp(self, mtype: str, tb: int, now: float) -> bool:
+        # the state the message would replace: the position, the attitude or both (ODOMETRY); held
+        # as a pair (one of them twice when one is meant or only one exists), no list per message
         if mtype == "LOCAL_POSITION_NED":
-            held = [self._position]
+            a = b = self._position
         elif mtype == "ODOMETRY":
-            held = [self._position, self._attitude]
+            a, b = self._position, self._attitude
+            if a is None:
+                a = b
+            elif b is None:
+                b = a
         else:
-            held = [self._attitude]
-        held = [h for h in held if h is not None]
-        if held:
+            a = b = self._attitude
+        if a is not None:
             # older than the newest state it would replace, or nothing newer than any of it (ODOMETRY
             # with the stamp of an ATTITUDE_QUATERNION of the same tick still brings a new position)
-            newest = max(h.time_boot_ms for h in held)
-            oldest = min(h.time_boot_ms for h in held)
-            silent = now - max(h.time_local for h in held)
+            newest = max(a.time_boot_ms, b.time_boot_ms)
+            oldest = min(a.time_boot_ms, b.time_boot_ms)
+            silent = now - max(a.time_local, b.time_local)
             if (tb < newest or tb <= oldest) and (newest - tb <= 1000 or silent < REBOOT_SILENCE_S):
                 self.out_of_order += 1
                 return True
@@ -239,14 +274,12 @@ class TelemetryState:
                             "MAV_FRAME_LOCAL_NED and twist in MAV_FRAME_BODY_FRD or LOCAL_NED", *frames)
             return False
         tb = int(msg.time_usec // 1000)
-        euler = quaternion_to_euler(msg.q)
-        vel = np.array([msg.vx, msg.vy, msg.vz], float)
+        euler = euler_from_quaternion(*msg.q)
+        vel = (msg.vx, msg.vy, msg.vz)
         if frames[1] == mavlink.MAV_FRAME_BODY_FRD:
-            vel = rotation_matrix(*euler) @ vel  # eq. 1: body -> inertial
-        self._position = _Position(tb, now, "ODOMETRY", np.array([msg.x, msg.y, msg.z], float), vel,
-                                   int(msg.reset_counter))
-        self._attitude = _Attitude(tb, now, "ODOMETRY", euler,
-                                   np.array([msg.rollspeed, msg.pitchspeed, msg.yawspeed], float))
+            vel = body_to_ned(*euler, vel)  # eq. 1: body -> inertial
+        self._position = _Position(tb, now, "ODOMETRY", (msg.x, msg.y, msg.z), vel, int(msg.reset_counter))
+        self._attitude = _Attitude(tb, now, "ODOMETRY", euler, (msg.rollspeed, msg.pitchspeed, msg.yawspeed))
         return True
 
     def _check_tick(self, now: float) -> None:
@@ -271,11 +304,12 @@ class TelemetryState:
         pos, att = self._position, self._attitude
         if pos is None or att is None:
             return None
-        phi, theta, _ = att.euler
-        euler_rates = body_rates_to_euler_rates(phi, theta, att.body_rates)
-        x_p = np.concatenate([pos.pos, att.euler, pos.vel, euler_rates])
+        phi, theta, psi = att.euler
+        p, q, r = att.body_rates
+        # one array from floats (not four arrays and a concatenation): the same values in the same places
+        x_p = np.array((*pos.pos, phi, theta, psi, *pos.vel, *euler_rates(phi, theta, p, q, r)), float)
         x_p.flags.writeable = False  # shared by every caller until the next message
-        self._sample = TelemetrySample(x_p, att.body_rates.copy(), max(pos.time_boot_ms, att.time_boot_ms),
+        self._sample = TelemetrySample(x_p, np.array(att.body_rates, float), max(pos.time_boot_ms, att.time_boot_ms),
                                        pos.time_boot_ms, att.time_boot_ms, max(pos.time_local, att.time_local),
                                        pos.reset_counter)
         return self._sample

@@ -31,7 +31,7 @@ class TlogWriter:
         if self._file.closed:
             return
         usec = int((time.time() if t is None else t) * 1e6)
-        self._file.write(_STAMP.pack(usec) + bytes(frame))
+        self._file.write(_STAMP.pack(usec) + frame)  # bytes + bytes or bytearray: bytes, one copy
         self.frames += 1
         self._dirty = True
         if time.monotonic() - self._last_flush >= self.flush_interval_s:

@@ -255,3 +255,59 @@ def test_a_replayed_state_far_behind_the_vehicle_clock_is_dropped() -> None:
     assert f.tel.out_of_order == before + 1 and f.tel.x_p[0] != 9.0
     f.local(5396, now=1.402)  # an estimator's position trailing its attitude by a few ms: taken
     assert f.tel.out_of_order == before + 1
+
+
+# ------------------------------------------------------------- the float intake
+def test_float_helpers_equal_the_vehicle_functions_bit_for_bit() -> None:
+    """The intake works on floats; its Euler angles, Euler rates and rotated velocity must be exactly what
+    the array functions of the vehicle give (the lockstep flights are compared bit for bit)."""
+    from quad_offboard.link.samples import body_to_ned, euler_from_quaternion, euler_rates
+    from quad_offboard.vehicle import body_rates_to_euler_rates, rotation_matrix
+
+    rng = np.random.default_rng(7)
+    for _ in range(3000):
+        phi, theta, psi = (float(v) for v in rng.uniform(-3.2, 3.2, 3) * rng.choice([1e-3, 0.3, 1.0]))
+        theta /= 2.0
+        pqr = rng.normal(size=3) * rng.choice([1e-3, 1.0, 30.0])
+        v = rng.normal(size=3) * rng.choice([1e-3, 1.0, 300.0])
+        assert euler_rates(phi, theta, *pqr.tolist()) == tuple(body_rates_to_euler_rates(
+            np.float64(phi), np.float64(theta), pqr).tolist())
+        assert body_to_ned(phi, theta, psi, tuple(v.tolist())) == (rotation_matrix(
+            *np.array([phi, theta, psi])) @ v).tolist()
+        q = rng.normal(size=4).tolist()
+        assert euler_from_quaternion(*q) == tuple(quaternion_to_euler(q).tolist())
+
+
+def _odometry(f: Feed, tb: int, pos=POS, vel=VEL, q=(1.0, 0.0, 0.0, 0.0), rates=PQR):
+    return f.enc.odometry_encode(tb * 1000, mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_BODY_FRD, *pos,
+                                 list(q), *vel, *rates, [0.0] * 21, [0.0] * 21, 0, 0, 0)
+
+
+@pytest.mark.parametrize("field,value,reason", [
+    ("x", math.nan, "non-finite value"), ("y", math.inf, "non-finite value"), ("z", 2e6, "absurd value"),
+    ("vx", -1.5e3, "absurd value"), ("vz", -math.inf, "non-finite value"), ("q", (0.3, 0.0, 0.0, 0.0),
+    "bad quaternion"), ("q", (math.nan, 0.0, 0.0, 1.0), "bad quaternion"), ("q", (1.0, 2.5, 0.0, 0.0),
+    "bad quaternion"), ("p", 101.0, "absurd value"), ("r", math.nan, "non-finite value"),
+    ("x", 1e6, None), ("vy", -1e3, None), ("q", (0.5, 0.0, 0.0, 0.0), None), ("q", (0.0, 0.0, 0.0, 2.0), None),
+    ("q", (1.0, 1.0, 0.0, 0.0), None), ("p", -100.0, None),
+])
+def test_odometry_range_checks_drop_what_they_should_and_only_that(field: str, value, reason: str | None) -> None:
+    """The quick in-range test of a state message decides as the value-by-value check does, at the
+    limits too, and a rejection is counted under the same reason."""
+    f = Feed()
+    f.send(_odometry(f, 1000), now=1.0)
+    pos, vel, q, rates = list(POS), list(VEL), (1.0, 0.0, 0.0, 0.0), list(PQR)
+    if field in "xyz":
+        pos["xyz".index(field)] = value
+    elif field in ("vx", "vy", "vz"):
+        vel[("vx", "vy", "vz").index(field)] = value
+    elif field == "q":
+        q = value
+    else:
+        rates["pqr".index(field)] = value
+    f.send(_odometry(f, 1004, pos, vel, q, rates), now=1.004)
+    # float32 on the wire: the limits are exact in float32
+    if reason is None:
+        assert sum(f.tel.rejected.values()) == 0 and f.tel.last_tick.time_boot_ms == 1004
+    else:
+        assert dict(f.tel.rejected) == {f"ODOMETRY {reason}": 1} and f.tel.last_tick.time_boot_ms == 1000
