@@ -18,12 +18,14 @@ from quad_offboard.vehicle.params import VehicleParams
 def wrench_to_actuator(u, params: VehicleParams) -> np.ndarray:
     """u = [F_z, M_x, M_y, M_z] -> normalised group-0 controls [roll, pitch, yaw, thrust]."""
     u = np.asarray(u, dtype=float)
-    return np.array([
-        u[1] / params.roll_torque_max_nm,
-        u[2] / params.pitch_torque_max_nm,
-        u[3] / params.yaw_torque_max_nm,
-        -u[0] / params.thrust_max_n,
-    ])
+    return np.array(wrench_to_actuator_values(u[0], u[1], u[2], u[3], params))
+
+
+def wrench_to_actuator_values(fz: float, mx: float, my: float, mz: float,
+                              params: VehicleParams) -> tuple[float, float, float, float]:
+    """:func:`wrench_to_actuator` on four numbers, as a tuple (the output path's, once per tick)."""
+    return (mx / params.roll_torque_max_nm, my / params.pitch_torque_max_nm, mz / params.yaw_torque_max_nm,
+            -fz / params.thrust_max_n)
 
 
 def actuator_to_wrench(controls, params: VehicleParams) -> np.ndarray:

@@ -82,16 +82,15 @@ def _columns(input_names: Sequence[str], diagnostic_keys: Sequence[str]) -> list
     return cols
 
 
-def _put(row: np.ndarray, i: int, arr: Any, n: int) -> None:
-    """``row[i:i + n]`` = exactly *n* floats of *arr* (truncated, or padded with NaN), so every
-    row has every column."""
-    v = arr if type(arr) is np.ndarray and arr.ndim == 1 else np.asarray(arr, float).ravel()
-    if v.size == n:
-        row[i:i + n] = v
-    else:
-        m = min(n, v.size)
-        row[i:i + m] = v[:m]
-        row[i + m:i + n] = math.nan
+def column_floats(arr: Any, n: int) -> list[float]:
+    """Exactly *n* floats of *arr* (truncated, or padded with NaN), so every row has every column: the
+    values as float64 holds them (a float64 vector of that size is taken as it is)."""
+    if type(arr) is np.ndarray and arr.ndim == 1 and arr.dtype == np.float64 and arr.size == n:
+        return arr.tolist()
+    v = np.asarray(arr, float).ravel().tolist()
+    if len(v) >= n:
+        return v[:n]
+    return v + [math.nan] * (n - len(v))
 
 
 class ControllerLogWriter:
@@ -121,7 +120,6 @@ class ControllerLogWriter:
         self._header_written = False
         self._closed = False
         self._template = ""          # one '%.10g' per column, set with the header
-        self._row: np.ndarray | None = None  # the row being formatted (preallocated, one per writer)
         self._fh.write(MAGIC + "\n")
         self._fh.write("# meta " + json.dumps(self.meta, default=_json_default) + "\n")
         self._fh.flush()
@@ -135,7 +133,6 @@ class ControllerLogWriter:
         # one %-format of a precomputed template per row (not one format call per value): '%.10g' is
         # exactly f'{v:.10g}', and the NaN fields ('nan') are emptied afterwards
         self._template = ",".join(["%.10g"] * len(cols)) + "\n"
-        self._row = np.empty(len(cols))
         self._header_written = True
 
     def write_tick(self, t: float, x_p: np.ndarray, y_d: np.ndarray, out: ControlOutput,
@@ -143,25 +140,29 @@ class ControllerLogWriter:
         """One row: time, the full state x_p (12), the controller's output and optional loop timing."""
         if self._closed:
             raise ValueError("controller log is closed")
+        n = len(STATE_NAMES)  # a 9-state x_p leaves the rates NaN
+        self.write_columns(t, column_floats(x_p, n), column_floats(out.y, 4), column_floats(out.y_m, 4),
+                           column_floats(y_d, 4), column_floats(out.e, 4), column_floats(out.r, 4),
+                           column_floats(out.u, 4), out, timing)
+
+    def write_columns(self, t: float, x_p: list[float], y: list[float], y_m: list[float], y_d: list[float],
+                      e: list[float], r: list[float], u: list[float], out: ControlOutput,
+                      timing: Mapping[str, float] | None = None) -> None:
+        """:meth:`write_tick` with the vectors already as :func:`column_floats` (12 floats for x_p, 4 for
+        each of the others): the flight's recorder has them for its own columns."""
+        if self._closed:
+            raise ValueError("controller log is closed")
         if not self._header_written:
             self._write_header(out)
         timing = timing or {}
-        row = self._row
-        assert row is not None
-        row[0] = t
-        _put(row, 1, x_p, len(STATE_NAMES))  # a 9-state x_p leaves the rates NaN
-        i = 1 + len(STATE_NAMES)
-        for arr in (out.y, out.y_m, y_d, out.e, out.r, out.u):
-            _put(row, i, arr, 4)
-            i += 4
+        # the row as a list of floats, formatted by one template
+        row = [float(t), *x_p, *y, *y_m, *y_d, *e, *r, *u]
         diag = out.diagnostics
         for k in self.diagnostic_keys or ():
-            row[i] = diag.get(k, math.nan)
-            i += 1
+            row.append(float(diag.get(k, math.nan)))
         for k in TIMING_FIELDS:
-            row[i] = timing.get(k, math.nan)
-            i += 1
-        line = self._template % tuple(row.tolist())
+            row.append(float(timing.get(k, math.nan)))
+        line = self._template % tuple(row)
         if "n" in line:  # 'nan' (digits, '.', '-', '+', 'e' and 'inf' hold no other 'n'): an empty field
             line = ",".join("" if f == "nan" else f for f in line[:-1].split(",")) + "\n"
         self._fh.write(line)

@@ -13,12 +13,13 @@ saturated. A non-finite u never becomes a setpoint: :class:`NonFiniteSetpoint` i
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
 
-from quad_offboard.interfaces import thrust_force, thrust_fraction, wrench_to_actuator
+from quad_offboard.interfaces import thrust_force, thrust_fraction, wrench_to_actuator_values
 from quad_offboard.vehicle.params import VehicleParams
 
 OutputKind = Literal["thrust-torque", "rates"]
@@ -67,13 +68,19 @@ class Setpoint:
         return any(self.saturated)
 
 
-def _check_finite(u: np.ndarray) -> np.ndarray:
-    u = np.asarray(u, dtype=float).reshape(-1)
-    if u.shape != (4,):
-        raise ValueError(f"plant input must have 4 entries, got shape {u.shape}")
-    if not np.all(np.isfinite(u)):
-        raise NonFiniteSetpoint(f"non-finite plant input u = {u.tolist()}")
-    return u
+def _finite_floats(u: np.ndarray) -> list[float]:
+    """The 4 entries of u as floats (ValueError for another size, :class:`NonFiniteSetpoint` for NaN/Inf)."""
+    if type(u) is np.ndarray and u.shape == (4,) and u.dtype == np.float64:
+        values = u.tolist()  # the controller's own output: no conversion needed
+    else:
+        a = np.asarray(u, dtype=float).reshape(-1)
+        if a.shape != (4,):
+            raise ValueError(f"plant input must have 4 entries, got shape {a.shape}")
+        values = a.tolist()
+    u0, u1, u2, u3 = values
+    if not (math.isfinite(u0) and math.isfinite(u1) and math.isfinite(u2) and math.isfinite(u3)):
+        raise NonFiniteSetpoint(f"non-finite plant input u = {values}")
+    return values
 
 
 def _clip(value: float, lo: float, hi: float) -> tuple[float, bool]:
@@ -84,11 +91,13 @@ def _clip(value: float, lo: float, hi: float) -> tuple[float, bool]:
 def actuator_controls(u: np.ndarray, p: VehicleParams, limits: OutputLimits | None = None) -> Setpoint:
     """u = [F_z, M_x, M_y, M_z] -> SET_ACTUATOR_CONTROL_TARGET group-0 controls (docs/interfaces.md)."""
     limits = limits or OutputLimits()
-    c_roll, c_pitch, c_yaw, c_thrust = wrench_to_actuator(_check_finite(u), p)
-    roll, s0 = _clip(c_roll, -1.0, 1.0)
-    pitch, s1 = _clip(c_pitch, -1.0, 1.0)
-    yaw, s2 = _clip(c_yaw, -1.0, 1.0)
-    thrust, s3 = _clip(c_thrust, limits.thrust_min, limits.thrust_max)
+    c_roll, c_pitch, c_yaw, c_thrust = wrench_to_actuator_values(*_finite_floats(u), p)
+    # _clip written out (once per tick on the output path)
+    roll = min(max(c_roll, -1.0), 1.0)
+    pitch = min(max(c_pitch, -1.0), 1.0)
+    yaw = min(max(c_yaw, -1.0), 1.0)
+    thrust = min(max(c_thrust, limits.thrust_min), limits.thrust_max)
+    s0, s1, s2, s3 = roll != c_roll, pitch != c_pitch, yaw != c_yaw, thrust != c_thrust
     controls = (roll, pitch, yaw, thrust, 0.0, 0.0, 0.0, 0.0)
     return Setpoint(kind="thrust-torque", normalised=np.array([roll, pitch, yaw, thrust]),
                     saturated=(s3, s0, s1, s2), controls=controls)
@@ -97,7 +106,7 @@ def actuator_controls(u: np.ndarray, p: VehicleParams, limits: OutputLimits | No
 def attitude_rate_target(u: np.ndarray, p: VehicleParams, limits: OutputLimits | None = None) -> Setpoint:
     """u = [F_z, p, q, r] -> SET_ATTITUDE_TARGET body rates + thrust (type_mask 128)."""
     limits = limits or OutputLimits()
-    fz, rp, rq, rr = _check_finite(u)
+    fz, rp, rq, rr = _finite_floats(u)
     thrust, s0 = _clip(thrust_fraction(fz, p) if fz < 0 else 0.0, limits.thrust_min, limits.thrust_max)
     s0 = s0 or fz > 0  # a downward F_z cannot be produced by the rotors
     bmax = limits.body_rate_max_rad_s
@@ -133,9 +142,11 @@ def hover_setpoint(kind: OutputKind, p: VehicleParams, throttle: float | None = 
 def encode_setpoint(mav, sp: Setpoint, target_system: int, target_component: int,
                     time_boot_ms: int, time_usec: int):
     """Build the pymavlink message for *sp* with the connection's codec *mav* (``MAVLink`` object)."""
-    values = np.concatenate([sp.normalised, sp.controls or [0.0]])
-    if not np.all(np.isfinite(values)):  # belt and braces: never put a NaN on the wire
-        raise NonFiniteSetpoint(f"non-finite setpoint {sp}")
+    norm = sp.normalised
+    values = (norm.tolist() if type(norm) is np.ndarray and norm.ndim == 1 else
+              np.asarray(norm, dtype=float).ravel().tolist())
+    if not (all(map(math.isfinite, values)) and all(map(math.isfinite, sp.controls))):
+        raise NonFiniteSetpoint(f"non-finite setpoint {sp}")  # belt and braces: never a NaN on the wire
     if sp.kind == "thrust-torque":
         return mav.set_actuator_control_target_encode(
             int(time_usec), CONTROL_GROUP_0, target_system, target_component, [float(c) for c in sp.controls])

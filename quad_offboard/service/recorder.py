@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 
 from quad_offboard.control.base import ControlOutput
-from quad_offboard.logs.controller_log import TIMING_FIELDS, ControllerLogWriter, FlightRecord
+from quad_offboard.logs.controller_log import TIMING_FIELDS, ControllerLogWriter, FlightRecord, column_floats
 from quad_offboard.logs.record import flight_record
 from quad_offboard.service.outputs import Setpoint
 
@@ -40,15 +40,19 @@ class TickRecorder:
                timing: dict[str, float]) -> None:
         n = len(self.t)
         self.t.append(t)
-        self._x.extend(_floats(x, 12))
+        # each vector as floats once, for the columns here and for the log row
+        xs = column_floats(x, 12)
+        yd, ym, e, r, u = (column_floats(y_d, 4), column_floats(out.y_m, 4), column_floats(out.e, 4),
+                           column_floats(out.r, 4), column_floats(out.u, 4))
+        self._x.extend(xs)
         cols = self._cols
-        cols["y_d"].extend(_floats(y_d, 4))
-        cols["y_m"].extend(_floats(out.y_m, 4))
-        cols["e"].extend(_floats(out.e, 4))
-        cols["r"].extend(_floats(out.r, 4))
-        cols["u"].extend(_floats(out.u, 4))
+        cols["y_d"].extend(yd)
+        cols["y_m"].extend(ym)
+        cols["e"].extend(e)
+        cols["r"].extend(r)
+        cols["u"].extend(u)
         for k, v in out.diagnostics.items():
-            if not np.isscalar(v):
+            if type(v) is not float and not np.isscalar(v):  # a float is a scalar: no numpy call for it
                 continue
             col = self.diagnostics.get(k)
             if col is None:  # a key first seen now: NaN for the ticks before
@@ -62,7 +66,7 @@ class TickRecorder:
         s0, s1, s2, s3 = sp.saturated
         self.saturated.append((1 if s0 else 0) | (2 if s1 else 0) | (4 if s2 else 0) | (8 if s3 else 0))
         if self.writer is not None:
-            self.writer.write_tick(t, x, y_d, out, timing)
+            self.writer.write_columns(t, xs, column_floats(out.y, 4), ym, yd, e, r, u, out, timing)
 
     def __len__(self) -> int:
         return len(self.t)
@@ -86,20 +90,3 @@ class TickRecorder:
         if self.writer is not None:
             self.writer.close(summary)
             self.writer = None
-
-
-def _floats(v, size: int) -> list[float]:
-    """*v* as a list of *size* floats (an array of that size as it is: no copy through numpy scalars)."""
-    if type(v) is np.ndarray and v.size == size:
-        return v.ravel().tolist()
-    return _padded(v, size).tolist()
-
-
-def _padded(v, size: int) -> np.ndarray:
-    """*v* as *size* floats (a 9-state x_p of the rate plant leaves the rates NaN, as the log does)."""
-    a = np.asarray(v, float).ravel()
-    if a.size == size:
-        return a
-    out = np.full(size, math.nan)
-    out[: min(size, a.size)] = a[:size]
-    return out

@@ -95,11 +95,14 @@ def check_telemetry(ages_s: Mapping[str, float], cfg: SafetyConfig) -> Trigger |
 def check_state(x_local: np.ndarray, origin_local: np.ndarray, cfg: SafetyConfig,
                 in_scenario: bool) -> Trigger | None:
     """Geofence, altitude window, tilt and finiteness of x_p (local NED, Euler angles in rad)."""
-    x = np.asarray(x_local, dtype=float)
-    if not np.all(np.isfinite(x)):
+    # on floats (the control loop calls this every tick; numpy on a 12-vector costs more than the checks)
+    x = x_local.tolist() if type(x_local) is np.ndarray and x_local.ndim == 1 else \
+        np.asarray(x_local, dtype=float).tolist()
+    if not all(map(math.isfinite, x)):
         bad = [i for i, v in enumerate(x) if not math.isfinite(v)]
         return Trigger("nonfinite", f"non-finite state entries {bad} in telemetry", cfg.on_nonfinite)
-    rel = x[0:3] - np.asarray(origin_local, dtype=float)
+    o = origin_local.tolist() if type(origin_local) is np.ndarray else np.asarray(origin_local, dtype=float).tolist()
+    rel = (x[0] - o[0], x[1] - o[1], x[2] - o[2])
     hx, hy = cfg.geofence_half_extent_m
     if abs(rel[0]) > hx or abs(rel[1]) > hy:
         return Trigger("geofence", f"geofence breach: north {rel[0]:+.2f} m, east {rel[1]:+.2f} m from the "
@@ -121,7 +124,8 @@ def check_state(x_local: np.ndarray, origin_local: np.ndarray, cfg: SafetyConfig
 def check_command(u: np.ndarray, diagnostics: Mapping[str, float], cfg: SafetyConfig) -> Trigger | None:
     """NaN/Inf guard on the plant input and the adaptation alarm."""
     u = np.asarray(u, dtype=float)
-    if not np.all(np.isfinite(u)):
+    values = u.tolist() if u.ndim == 1 else u.ravel().tolist()
+    if not all(map(math.isfinite, values)):
         return Trigger("nonfinite", f"controller produced a non-finite input u = {u.tolist()}; not sent",
                        cfg.on_nonfinite)
     if float(diagnostics.get("alarm", 0.0) or 0.0) > 0:

@@ -101,11 +101,13 @@ def actuate(u_cmd: np.ndarray, p: VehicleParams, efficiency: np.ndarray) -> tupl
 
 def divergence(x: np.ndarray) -> str | None:
     """Why the state *x* counts as diverged (None if it does not)."""
-    if not np.all(np.isfinite(x)):
+    # on floats: called every tick by the loops, where numpy on a 12-vector costs more than the tests
+    v = x.tolist() if type(x) is np.ndarray and x.ndim == 1 else np.asarray(x, dtype=float).ravel().tolist()
+    if not all(map(math.isfinite, v)):
         return "non-finite state"
-    if np.max(np.abs(x[0:3])) > MAX_POSITION_M:
+    if max(abs(v[0]), abs(v[1]), abs(v[2])) > MAX_POSITION_M:
         return f"position beyond {MAX_POSITION_M:g} m"
-    cos_tilt = math.cos(x[3]) * math.cos(x[4])
+    cos_tilt = math.cos(v[3]) * math.cos(v[4])
     if cos_tilt < math.cos(math.radians(MAX_TILT_DEG)):
         return f"tilt beyond {MAX_TILT_DEG:g} deg"
     return None
