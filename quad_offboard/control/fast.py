@@ -145,11 +145,12 @@ class FastMRACController:
                                  f"{d.shape[1] - 1}")
         out = np.empty(5 * m + N_DIAG)
         mrac_step(self.cf, self.ci, self.st, x, d, out)
+        # the six diagnostics as floats in one call (not one numpy scalar and one float() each)
+        v = out[5 * m:].tolist()
         if self._adapt:
-            diag = {"theta_dev_norm": float(out[5 * m]), "eps_over_m": float(out[5 * m + 1]),
-                    "m2": float(out[5 * m + 2]), "alarm": float(out[5 * m + 3]),
-                    "psi_norm": float(out[5 * m + 4]), "lambda_norm": float(out[5 * m + 5])}
+            diag = {"theta_dev_norm": v[0], "eps_over_m": v[1], "m2": v[2], "alarm": v[3], "psi_norm": v[4],
+                    "lambda_norm": v[5]}
         else:
-            diag = {"alarm": float(out[5 * m + 3]), "theta_dev_norm": float(out[5 * m])}
+            diag = {"alarm": v[3], "theta_dev_norm": v[0]}
         return ControlOutput(u=out[0:m], y=out[m : 2 * m], y_m=out[2 * m : 3 * m], e=out[3 * m : 4 * m],
                              r=out[4 * m : 5 * m], diagnostics=diag)
