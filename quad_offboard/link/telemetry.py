@@ -89,7 +89,11 @@ class TelemetryState:
         self._warned: set = set()
         self.last_tick: TelemetrySample | None = None
         self.ticks = 0
-        self._tick_waiters: list[tuple[int | None, asyncio.Future]] = []
+        #: (after_ms, future, deadline in loop time or None, timeout) of each next_tick() waiting
+        self._tick_waiters: list[tuple[int | None, asyncio.Future, float | None, float | None]] = []
+        #: the one timer that fails the waiters whose deadline has come (see _arm_timer)
+        self._timer: asyncio.TimerHandle | None = None
+        self._timer_loop: asyncio.AbstractEventLoop | None = None
         #: sample() of the current position/attitude, built once per update (the loop asks several times)
         self._sample: TelemetrySample | None = None
 
@@ -292,7 +296,7 @@ class TelemetryState:
         assert sample is not None
         self.last_tick = sample
         self.ticks += 1
-        for after, fut in list(self._tick_waiters):
+        for after, fut, _, _ in list(self._tick_waiters):
             if not fut.done() and (after is None or sample.time_boot_ms > after):
                 fut.set_result(sample)
 
@@ -363,19 +367,44 @@ class TelemetryState:
             return self.last_tick
         loop = asyncio.get_running_loop()
         fut = loop.create_future()
-        entry = (after_ms, fut)
+        deadline = None if timeout is None else loop.time() + timeout
+        entry = (after_ms, fut, deadline, timeout)
         self._tick_waiters.append(entry)
-        # the future itself is awaited, with a timer that fails it: ``asyncio.wait_for`` would add a waiter
-        # future and a callback in between, two more turns of the event loop per tick (lockstep's hot path)
-        timer = None if timeout is None else loop.call_later(timeout, _expire, fut, timeout)
+        # the future itself is awaited, failed by a timer at the deadline: ``asyncio.wait_for`` would add a
+        # waiter future and a callback in between, two more turns of the event loop per tick (lockstep's
+        # hot path); and one timer serves every wait (_arm_timer), not one created and cancelled per tick
+        if deadline is not None:
+            self._arm_timer(loop, deadline)
         try:
             return await fut
         finally:
-            if timer is not None:
-                timer.cancel()
             self._tick_waiters.remove(entry)
 
+    def _arm_timer(self, loop: asyncio.AbstractEventLoop, deadline: float) -> None:
+        """Have the timer fire at *deadline* or before. A timer already due no later stays: when it fires
+        it fails the waiters whose deadline has come and is set again for the earliest of the others, so
+        a waiter fails at its own deadline (``call_later(timeout)`` from the wait's start), as with a
+        timer of its own."""
+        timer = self._timer
+        if timer is not None and self._timer_loop is loop and not timer.cancelled() and timer.when() <= deadline:
+            return
+        if timer is not None:
+            timer.cancel()
+        self._timer = loop.call_at(deadline, self._on_timer)
+        self._timer_loop = loop
 
-def _expire(fut: asyncio.Future, timeout: float) -> None:
-    if not fut.done():
-        fut.set_exception(TimeoutError(f"timed out after {timeout:g} s"))
+    def _on_timer(self) -> None:
+        timer = self._timer
+        assert timer is not None
+        due = timer.when()
+        self._timer = None
+        later = None
+        for _, fut, deadline, timeout in list(self._tick_waiters):
+            if deadline is None or fut.done():
+                continue
+            if deadline <= due:
+                fut.set_exception(TimeoutError(f"timed out after {timeout:g} s"))
+            elif later is None or deadline < later:
+                later = deadline
+        if later is not None and self._timer_loop is not None:
+            self._timer = self._timer_loop.call_at(later, self._on_timer)

@@ -311,3 +311,33 @@ def test_odometry_range_checks_drop_what_they_should_and_only_that(field: str, v
         assert sum(f.tel.rejected.values()) == 0 and f.tel.last_tick.time_boot_ms == 1004
     else:
         assert dict(f.tel.rejected) == {f"ODOMETRY {reason}": 1} and f.tel.last_tick.time_boot_ms == 1000
+
+
+def test_every_tick_wait_fails_at_its_own_deadline_and_a_tick_in_time_is_returned() -> None:
+    """Waits of different timeouts at once (one timer serves them all): each fails no earlier than its
+    own deadline, in deadline order, and a wait answered by a tick in time still gets the tick."""
+    async def main() -> None:
+        f = Feed()
+        loop = asyncio.get_running_loop()
+        failed: list[tuple[float, float]] = []
+
+        async def wait(timeout: float) -> None:
+            start = loop.time()
+            with pytest.raises(TimeoutError, match=f"timed out after {timeout:g} s"):
+                await f.tel.next_tick(timeout=timeout, after_ms=10_000)
+            failed.append((timeout, loop.time() - start))
+
+        late = [asyncio.ensure_future(wait(t)) for t in (0.06, 0.02, 0.04)]
+        answered = asyncio.ensure_future(f.tel.next_tick(timeout=0.5))
+        await asyncio.sleep(0)
+        f.local(100)
+        f.attitude(100)
+        assert (await answered).time_boot_ms == 100
+        await asyncio.gather(*late)
+        assert [t for t, _ in failed] == [0.02, 0.04, 0.06]
+        assert all(elapsed >= t - 1e-3 for t, elapsed in failed)  # the loop fires a timer within its clock resolution
+        for _ in range(3):  # waits after the timer has fired for others: armed again each time
+            await wait(0.01)
+        assert not f.tel._tick_waiters
+
+    asyncio.run(main())
