@@ -1,6 +1,6 @@
 """``MavlinkConnection``: a transport + pymavlink's MAVLink v2 codec + counters + the .tlog.
 
-Framing and CRC are pymavlink's (``MAVLink.parse_buffer`` with robust parsing, ``MAVLink.send``);
+Framing and CRC are pymavlink's (``MAVLink.parse_char`` with robust parsing, ``MAVLink.send``);
 this module only routes frames: to listeners and async iterators on receive, to the transport on
 send, and both ways to the .tlog.
 """
@@ -39,6 +39,21 @@ async def wait_with_timeout(awaitable, timeout: float | None):
         return await asyncio.wait_for(awaitable, timeout)
     except asyncio.TimeoutError:
         raise TimeoutError(f"timed out after {timeout:g} s") from None
+
+
+def _parse(parser: mavlink.MAVLink, data: bytes) -> list[Message]:
+    """``parser.parse_buffer(data) or []``: pymavlink's ``parse_char`` until it returns None, but without
+    the last call once the parser's buffer is empty (a datagram of one frame is the rule). That call
+    could only return None and change nothing: the call that returned the frame has already reset an
+    emptied buffer and cleared the prefix-error flag."""
+    msgs = []
+    msg = parser.parse_char(data)
+    while msg is not None:
+        msgs.append(msg)
+        if parser.buf_len() == 0:
+            break
+        msg = parser.parse_char(b"")
+    return msgs
 
 
 class _FrameWriter:
@@ -215,7 +230,7 @@ class MavlinkConnection:
         self.stats.rx_bytes += len(data)
         parser = self._parser_for(sender)
         try:
-            msgs = parser.parse_buffer(data) or []
+            msgs = _parse(parser, data)
         except Exception as exc:  # pymavlink raises MAVError on some malformed input
             self.stats.parse_errors += 1
             log.debug("parse error on %s: %s", self.url, exc)

@@ -312,7 +312,7 @@ class TelemetryState:
         p, q, r = att.body_rates
         # one array from floats (not four arrays and a concatenation): the same values in the same places
         x_p = np.array((*pos.pos, phi, theta, psi, *pos.vel, *euler_rates(phi, theta, p, q, r)), float)
-        x_p.flags.writeable = False  # shared by every caller until the next message
+        x_p.setflags(write=False)  # shared by every caller until the next message
         self._sample = TelemetrySample(x_p, np.array(att.body_rates, float), max(pos.time_boot_ms, att.time_boot_ms),
                                        pos.time_boot_ms, att.time_boot_ms, max(pos.time_local, att.time_local),
                                        pos.reset_counter)

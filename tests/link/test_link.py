@@ -252,3 +252,34 @@ def test_tlog_survives_a_hard_kill(tmp_path: Path) -> None:
         counts[msg.get_type()] = counts.get(msg.get_type(), 0) + 1
     assert counts.get("ATTITUDE", 0) >= 45  # the peer sent ~60 at 50 Hz after the link came up
     assert counts.get("HEARTBEAT", 0) >= summary["received"]["HEARTBEAT"]
+
+
+def test_datagram_parse_equals_pymavlink_parse_buffer_message_for_message_and_state_for_state() -> None:
+    """The receive path's parse (pymavlink's parse_char, without the last call on an emptied buffer)
+    gives what parse_buffer gives and leaves the parser as parse_buffer leaves it: whole frames, several
+    frames, garbage before and between frames, a truncated frame completed by the next datagram."""
+    import random
+
+    from quad_offboard.link.connection import _parse
+
+    enc = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    frames = [enc.heartbeat_encode(2, 12, 0, 0, 4).pack(enc),
+              enc.attitude_encode(100, 0.1, 0.2, 0.3, 0.0, 0.0, 0.0).pack(enc),
+              enc.odometry_encode(4_000, 1, 12, 1.0, 2.0, -3.0, [1.0, 0.0, 0.0, 0.0], 0, 0, 0, 0, 0, 0,
+                                  [0.0] * 21, [0.0] * 21, 0, 0, 0).pack(enc),
+              enc.timesync_encode(0, 12345).pack(enc)]
+    rng = random.Random(5)
+    ours, theirs = mavlink.MAVLink(None), mavlink.MAVLink(None)
+    for p in (ours, theirs):
+        p.robust_parsing = True
+    state = ("buf", "buf_index", "expected_length", "have_prefix_error", "total_packets_received",
+             "total_bytes_received", "total_receive_errors")
+    for _ in range(3000):
+        data = b"".join(rng.choice(frames) if rng.random() < 0.8 else bytes(rng.randrange(256) for _ in
+                        range(rng.randrange(1, 9))) for _ in range(rng.randrange(1, 4)))
+        if rng.random() < 0.2:
+            data = data[:rng.randrange(1, len(data) + 1)]
+        got, want = _parse(ours, data), theirs.parse_buffer(data) or []
+        assert [m.get_msgbuf() if m.get_type() != "BAD_DATA" else bytes(m.data) for m in got] == \
+            [m.get_msgbuf() if m.get_type() != "BAD_DATA" else bytes(m.data) for m in want]
+        assert [getattr(ours, a) for a in state] == [getattr(theirs, a) for a in state]
