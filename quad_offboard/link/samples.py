@@ -91,7 +91,8 @@ def euler_rates(phi: float, theta: float, p: float, q: float, r: float) -> tuple
     return (p + (q * sf + r * cf) * tt, q * cf - r * sf, (q * sf + r * cf) / ct)
 
 
-def body_to_ned(phi: float, theta: float, psi: float, v: tuple[float, float, float]) -> list[float]:
+def body_to_ned(phi: float, theta: float, psi: float,
+                v: tuple[float, float, float]) -> tuple[float, float, float]:
     """R(phi, theta, psi) v of eq. 1 (body -> inertial): R's entries as
     :func:`quad_offboard.vehicle.rotation_matrix` forms them, on floats, and numpy's matrix product (whose
     summation order is BLAS's, with fused multiply-adds: no sum of products in Python equals it), so the
@@ -103,4 +104,5 @@ def body_to_ned(phi: float, theta: float, psi: float, v: tuple[float, float, flo
                     ct * sp, cf * cp + sf * st * sp, -sf * cp + cf * st * sp,
                     -st, sf * ct, cf * ct)).reshape(3, 3)
     # np.dot is the same BLAS matrix-vector product as ``@`` (checked equal bit for bit) at half the cost
-    return np.dot(rot, np.array(v, float)).tolist()
+    x, y, z = np.dot(rot, np.array(v, float)).tolist()
+    return (x, y, z)

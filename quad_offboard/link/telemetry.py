@@ -3,8 +3,9 @@
 x_p = [x y z phi theta psi xd yd zd phid thetad psid] (``quad_offboard.vehicle.STATE_NAMES``):
 position and NED velocity from LOCAL_POSITION_NED or ODOMETRY, ZYX Euler angles from ATTITUDE,
 ATTITUDE_QUATERNION or ODOMETRY. Telemetry carries body rates p, q, r; the Euler-angle rates of
-x_p come from ``quad_offboard.vehicle.body_rates_to_euler_rates``. Every source's age is kept in
-local monotonic time and in the vehicle's time_boot_ms.
+x_p are those of ``quad_offboard.vehicle.body_rates_to_euler_rates`` (computed on floats, bit for bit
+the same: :mod:`quad_offboard.link.samples`). Every source's age is kept in local monotonic time and in
+the vehicle's time_boot_ms.
 """
 
 from __future__ import annotations

@@ -272,8 +272,8 @@ def test_float_helpers_equal_the_vehicle_functions_bit_for_bit() -> None:
         v = rng.normal(size=3) * rng.choice([1e-3, 1.0, 300.0])
         assert euler_rates(phi, theta, *pqr.tolist()) == tuple(body_rates_to_euler_rates(
             np.float64(phi), np.float64(theta), pqr).tolist())
-        assert body_to_ned(phi, theta, psi, tuple(v.tolist())) == (rotation_matrix(
-            *np.array([phi, theta, psi])) @ v).tolist()
+        assert body_to_ned(phi, theta, psi, tuple(v.tolist())) == tuple((rotation_matrix(
+            *np.array([phi, theta, psi])) @ v).tolist())
         q = rng.normal(size=4).tolist()
         assert euler_from_quaternion(*q) == tuple(quaternion_to_euler(q).tolist())
 
