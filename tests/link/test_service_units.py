@@ -272,3 +272,45 @@ def test_stop_message_never_claims_a_hand_back_it_did_not_command():
     tilt = Trigger("tilt", "tilt 62 deg", "land")
     assert stop_message(tilt, engaged=True, confirmed=False) == "failsafe tilt: tilt 62 deg -> land (NOT confirmed)"
     assert stop_message(tilt, engaged=True, confirmed=None) == "failsafe tilt: tilt 62 deg -> land"
+
+
+def _numpy_check_state(x, origin, cfg, in_scenario):
+    """The supervisor's state check written with numpy arrays and scalars, as a reference: the float
+    version must take the same decisions with the same words."""
+    x = np.asarray(x, dtype=float)
+    if not np.all(np.isfinite(x)):
+        bad = [i for i, v in enumerate(x) if not np.isfinite(v)]
+        return "nonfinite", f"non-finite state entries {bad} in telemetry"
+    rel = x[0:3] - np.asarray(origin, dtype=float)
+    hx, hy = cfg.geofence_half_extent_m
+    if abs(rel[0]) > hx or abs(rel[1]) > hy:
+        return "geofence", (f"geofence breach: north {rel[0]:+.2f} m, east {rel[1]:+.2f} m from the scenario "
+                            f"origin (box +-{hx:g} x +-{hy:g} m)")
+    alt = -x[2]
+    if alt > cfg.altitude_max_m:
+        return "altitude", f"altitude {alt:.2f} m above the limit {cfg.altitude_max_m:g} m"
+    if in_scenario and alt < cfg.altitude_min_m:
+        return "altitude", f"altitude {alt:.2f} m below the limit {cfg.altitude_min_m:g} m"
+    tilt = math.degrees(max(abs(x[3]), abs(x[4])))
+    if tilt > cfg.tilt_max_deg:
+        return "tilt", (f"tilt {tilt:.1f} deg above the limit {cfg.tilt_max_deg:g} deg (roll "
+                        f"{math.degrees(x[3]):+.1f}, pitch {math.degrees(x[4]):+.1f})")
+    return None
+
+
+def test_state_check_on_floats_decides_and_words_as_with_numpy():
+    """Random states about the limits (and non-finite ones): the same trigger, or none, and the same cause."""
+    rng = np.random.default_rng(9)
+    cfg = SafetyConfig()
+    kinds = set()
+    for _ in range(4000):
+        x = ORIGIN.tolist() + [0.0] * 9 + rng.normal(size=12) * rng.choice([0.1, 1.0, 8.0], size=12)
+        if rng.random() < 0.05:
+            x[rng.integers(12)] = rng.choice([math.nan, math.inf, -math.inf])
+        x = np.asarray(x)
+        in_scenario = bool(rng.random() < 0.5)
+        trig = check_state(x, ORIGIN, cfg, in_scenario)
+        want = _numpy_check_state(x, ORIGIN, cfg, in_scenario)
+        assert (None if trig is None else (trig.kind, trig.cause)) == want
+        kinds.add(None if want is None else want[0])
+    assert kinds == {None, "nonfinite", "geofence", "altitude", "tilt"}
