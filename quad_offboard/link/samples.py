@@ -65,7 +65,8 @@ def quaternion_to_euler(q_wxyz: np.ndarray | list[float]) -> np.ndarray:
     Written out in ``math`` (normalised first, the pitch argument clamped at the poles) rather than
     with scipy's ``Rotation``: this runs for every attitude message, and scipy's object costs about
     100 us a call against about 2 us here; the result equals ``Rotation.as_euler("ZYX")``."""
-    return np.array(euler_from_quaternion(*q_wxyz))
+    w, x, y, z = q_wxyz  # four entries, or ValueError
+    return np.array(euler_from_quaternion(w, x, y, z))
 
 
 def euler_from_quaternion(w: float, x: float, y: float, z: float) -> tuple[float, float, float]:

@@ -279,7 +279,8 @@ class TelemetryState:
                             "MAV_FRAME_LOCAL_NED and twist in MAV_FRAME_BODY_FRD or LOCAL_NED", *frames)
             return False
         tb = int(msg.time_usec // 1000)
-        euler = euler_from_quaternion(*msg.q)
+        qw, qx, qy, qz = msg.q
+        euler = euler_from_quaternion(qw, qx, qy, qz)
         vel = (msg.vx, msg.vy, msg.vz)
         if frames[1] == mavlink.MAV_FRAME_BODY_FRD:
             vel = body_to_ned(*euler, vel)  # eq. 1: body -> inertial
