@@ -3,8 +3,9 @@
 x_p = [x y z phi theta psi xd yd zd phid thetad psid] (``quad_offboard.vehicle.STATE_NAMES``):
 position and NED velocity from LOCAL_POSITION_NED or ODOMETRY, ZYX Euler angles from ATTITUDE,
 ATTITUDE_QUATERNION or ODOMETRY. Telemetry carries body rates p, q, r; the Euler-angle rates of
-x_p come from ``quad_offboard.vehicle.body_rates_to_euler_rates``. Every source's age is kept in
-local monotonic time and in the vehicle's time_boot_ms.
+x_p are those of ``quad_offboard.vehicle.body_rates_to_euler_rates`` (computed on floats, bit for bit
+the same: :mod:`quad_offboard.link.samples`). Every source's age is kept in local monotonic time and in
+the vehicle's time_boot_ms.
 """
 
 from __future__ import annotations
@@ -19,9 +20,16 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from quad_offboard.link.connection import MavlinkConnection, Message
-from quad_offboard.link.samples import SourceAge, TelemetrySample, _Attitude, _Position, quaternion_to_euler
+from quad_offboard.link.samples import (
+    SourceAge,
+    TelemetrySample,
+    _Attitude,
+    _Position,
+    body_to_ned,
+    euler_from_quaternion,
+    euler_rates,
+)
 from quad_offboard.link.session import AutopilotSession
-from quad_offboard.vehicle import body_rates_to_euler_rates, rotation_matrix
 
 log = logging.getLogger(__name__)
 
@@ -82,7 +90,11 @@ class TelemetryState:
         self._warned: set = set()
         self.last_tick: TelemetrySample | None = None
         self.ticks = 0
-        self._tick_waiters: list[tuple[int | None, asyncio.Future]] = []
+        #: (after_ms, future, deadline in loop time or None, timeout) of each next_tick() waiting
+        self._tick_waiters: list[tuple[int | None, asyncio.Future, float | None, float | None]] = []
+        #: the one timer that fails the waiters whose deadline has come (see _arm_timer)
+        self._timer: asyncio.TimerHandle | None = None
+        self._timer_loop: asyncio.AbstractEventLoop | None = None
         #: sample() of the current position/attitude, built once per update (the loop asks several times)
         self._sample: TelemetrySample | None = None
 
@@ -97,23 +109,22 @@ class TelemetryState:
         now = time.monotonic() if now is None else now
         if mtype in STATE_TYPES and (self._absurd(mtype, msg) or self._out_of_order(mtype, msg, now)):
             return
-        if mtype == "LOCAL_POSITION_NED":
-            tb = int(msg.time_boot_ms)
-            self._position = _Position(tb, now, mtype, np.array([msg.x, msg.y, msg.z], float),
-                                       np.array([msg.vx, msg.vy, msg.vz], float))
-        elif mtype == "ATTITUDE":
-            tb = int(msg.time_boot_ms)
-            self._attitude = _Attitude(tb, now, mtype, np.array([msg.roll, msg.pitch, msg.yaw], float),
-                                       np.array([msg.rollspeed, msg.pitchspeed, msg.yawspeed], float))
-        elif mtype == "ATTITUDE_QUATERNION":
-            tb = int(msg.time_boot_ms)
-            self._attitude = _Attitude(tb, now, mtype, quaternion_to_euler([msg.q1, msg.q2, msg.q3, msg.q4]),
-                                       np.array([msg.rollspeed, msg.pitchspeed, msg.yawspeed], float))
-        elif mtype == "ODOMETRY":
+        if mtype == "ODOMETRY":  # first: the lockstep SITL's and PX4's state message
             if not self._take_odometry(msg, now):
                 return
             self.odometry_usec = int(msg.time_usec)
             tb = int(msg.time_usec // 1000)
+        elif mtype == "LOCAL_POSITION_NED":
+            tb = int(msg.time_boot_ms)
+            self._position = _Position(tb, now, mtype, (msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz))
+        elif mtype == "ATTITUDE":
+            tb = int(msg.time_boot_ms)
+            self._attitude = _Attitude(tb, now, mtype, (msg.roll, msg.pitch, msg.yaw),
+                                       (msg.rollspeed, msg.pitchspeed, msg.yawspeed))
+        elif mtype == "ATTITUDE_QUATERNION":
+            tb = int(msg.time_boot_ms)
+            self._attitude = _Attitude(tb, now, mtype, euler_from_quaternion(msg.q1, msg.q2, msg.q3, msg.q4),
+                                       (msg.rollspeed, msg.pitchspeed, msg.yawspeed))
         elif mtype == "EXTENDED_SYS_STATE":
             self.landed_state = LANDED_STATES.get(msg.landed_state, "undefined")
             self.counts[mtype] += 1
@@ -133,6 +144,30 @@ class TelemetryState:
         self._check_tick(now)
 
     def _absurd(self, mtype: str, msg: Message) -> bool:
+        """:meth:`_absurd_values`, answered at once for a message whose every value is in range (each
+        comparison ``-b <= v <= b`` is false for NaN and infinities, the quaternion's norm is the same sum):
+        only a message that fails it is looked at value by value, for the count and the message."""
+        if mtype == "ODOMETRY" and len(msg.q) == 4:
+            q0, q1, q2, q3 = msg.q
+            norm = math.sqrt(sum((q0 * q0, q1 * q1, q2 * q2, q3 * q3)))
+            if 0.5 <= norm <= 2.0 and -1e6 <= msg.x <= 1e6 and -1e6 <= msg.y <= 1e6 and -1e6 <= msg.z <= 1e6 \
+                    and -1e3 <= msg.vx <= 1e3 and -1e3 <= msg.vy <= 1e3 and -1e3 <= msg.vz <= 1e3 \
+                    and -2.0 <= q0 <= 2.0 and -2.0 <= q1 <= 2.0 and -2.0 <= q2 <= 2.0 and -2.0 <= q3 <= 2.0 \
+                    and -100.0 <= msg.rollspeed <= 100.0 and -100.0 <= msg.pitchspeed <= 100.0 \
+                    and -100.0 <= msg.yawspeed <= 100.0:
+                return False
+        elif mtype == "ATTITUDE":
+            if -100.0 <= msg.roll <= 100.0 and -100.0 <= msg.pitch <= 100.0 and -100.0 <= msg.yaw <= 100.0 \
+                    and -100.0 <= msg.rollspeed <= 100.0 and -100.0 <= msg.pitchspeed <= 100.0 \
+                    and -100.0 <= msg.yawspeed <= 100.0:
+                return False
+        elif mtype == "LOCAL_POSITION_NED":
+            if -1e6 <= msg.x <= 1e6 and -1e6 <= msg.y <= 1e6 and -1e6 <= msg.z <= 1e6 \
+                    and -1e3 <= msg.vx <= 1e3 and -1e3 <= msg.vy <= 1e3 and -1e3 <= msg.vz <= 1e3:
+                return False
+        return self._absurd_values(mtype, msg)
+
+    def _absurd_values(self, mtype: str, msg: Message) -> bool:
         """A state message with a non-finite value, or one no flying vehicle has (a corrupted frame with
         a valid CRC, a forged or buggy sender): dropped and counted in ``rejected``, so one bad datagram
         costs one sample, not the flight (a stream of them starves the state: the telemetry watchdog
@@ -201,19 +236,24 @@ class TelemetryState:
         return confirmed
 
     def _rejected_stamp(self, mtype: str, tb: int, now: float) -> bool:
+        # the state the message would replace: the position, the attitude or both (ODOMETRY); held
+        # as a pair (one of them twice when one is meant or only one exists), no list per message
         if mtype == "LOCAL_POSITION_NED":
-            held = [self._position]
+            a = b = self._position
         elif mtype == "ODOMETRY":
-            held = [self._position, self._attitude]
+            a, b = self._position, self._attitude
+            if a is None:
+                a = b
+            elif b is None:
+                b = a
         else:
-            held = [self._attitude]
-        held = [h for h in held if h is not None]
-        if held:
+            a = b = self._attitude
+        if a is not None:
             # older than the newest state it would replace, or nothing newer than any of it (ODOMETRY
             # with the stamp of an ATTITUDE_QUATERNION of the same tick still brings a new position)
-            newest = max(h.time_boot_ms for h in held)
-            oldest = min(h.time_boot_ms for h in held)
-            silent = now - max(h.time_local for h in held)
+            newest = max(a.time_boot_ms, b.time_boot_ms)
+            oldest = min(a.time_boot_ms, b.time_boot_ms)
+            silent = now - max(a.time_local, b.time_local)
             if (tb < newest or tb <= oldest) and (newest - tb <= 1000 or silent < REBOOT_SILENCE_S):
                 self.out_of_order += 1
                 return True
@@ -239,14 +279,13 @@ class TelemetryState:
                             "MAV_FRAME_LOCAL_NED and twist in MAV_FRAME_BODY_FRD or LOCAL_NED", *frames)
             return False
         tb = int(msg.time_usec // 1000)
-        euler = quaternion_to_euler(msg.q)
-        vel = np.array([msg.vx, msg.vy, msg.vz], float)
+        qw, qx, qy, qz = msg.q
+        euler = euler_from_quaternion(qw, qx, qy, qz)
+        vel = (msg.vx, msg.vy, msg.vz)
         if frames[1] == mavlink.MAV_FRAME_BODY_FRD:
-            vel = rotation_matrix(*euler) @ vel  # eq. 1: body -> inertial
-        self._position = _Position(tb, now, "ODOMETRY", np.array([msg.x, msg.y, msg.z], float), vel,
-                                   int(msg.reset_counter))
-        self._attitude = _Attitude(tb, now, "ODOMETRY", euler,
-                                   np.array([msg.rollspeed, msg.pitchspeed, msg.yawspeed], float))
+            vel = body_to_ned(*euler, vel)  # eq. 1: body -> inertial
+        self._position = _Position(tb, now, "ODOMETRY", (msg.x, msg.y, msg.z), vel, int(msg.reset_counter))
+        self._attitude = _Attitude(tb, now, "ODOMETRY", euler, (msg.rollspeed, msg.pitchspeed, msg.yawspeed))
         return True
 
     def _check_tick(self, now: float) -> None:
@@ -259,7 +298,7 @@ class TelemetryState:
         assert sample is not None
         self.last_tick = sample
         self.ticks += 1
-        for after, fut in list(self._tick_waiters):
+        for after, fut, _, _ in list(self._tick_waiters):
             if not fut.done() and (after is None or sample.time_boot_ms > after):
                 fut.set_result(sample)
 
@@ -271,11 +310,12 @@ class TelemetryState:
         pos, att = self._position, self._attitude
         if pos is None or att is None:
             return None
-        phi, theta, _ = att.euler
-        euler_rates = body_rates_to_euler_rates(phi, theta, att.body_rates)
-        x_p = np.concatenate([pos.pos, att.euler, pos.vel, euler_rates])
-        x_p.flags.writeable = False  # shared by every caller until the next message
-        self._sample = TelemetrySample(x_p, att.body_rates.copy(), max(pos.time_boot_ms, att.time_boot_ms),
+        phi, theta, psi = att.euler
+        p, q, r = att.body_rates
+        # one array from floats (not four arrays and a concatenation): the same values in the same places
+        x_p = np.array((*pos.pos, phi, theta, psi, *pos.vel, *euler_rates(phi, theta, p, q, r)), float)
+        x_p.setflags(write=False)  # shared by every caller until the next message
+        self._sample = TelemetrySample(x_p, np.array(att.body_rates, float), max(pos.time_boot_ms, att.time_boot_ms),
                                        pos.time_boot_ms, att.time_boot_ms, max(pos.time_local, att.time_local),
                                        pos.reset_counter)
         return self._sample
@@ -329,19 +369,44 @@ class TelemetryState:
             return self.last_tick
         loop = asyncio.get_running_loop()
         fut = loop.create_future()
-        entry = (after_ms, fut)
+        deadline = None if timeout is None else loop.time() + timeout
+        entry = (after_ms, fut, deadline, timeout)
         self._tick_waiters.append(entry)
-        # the future itself is awaited, with a timer that fails it: ``asyncio.wait_for`` would add a waiter
-        # future and a callback in between, two more turns of the event loop per tick (lockstep's hot path)
-        timer = None if timeout is None else loop.call_later(timeout, _expire, fut, timeout)
+        # the future itself is awaited, failed by a timer at the deadline: ``asyncio.wait_for`` would add a
+        # waiter future and a callback in between, two more turns of the event loop per tick (lockstep's
+        # hot path); and one timer serves every wait (_arm_timer), not one created and cancelled per tick
+        if deadline is not None:
+            self._arm_timer(loop, deadline)
         try:
             return await fut
         finally:
-            if timer is not None:
-                timer.cancel()
             self._tick_waiters.remove(entry)
 
+    def _arm_timer(self, loop: asyncio.AbstractEventLoop, deadline: float) -> None:
+        """Have the timer fire at *deadline* or before. A timer already due no later stays: when it fires
+        it fails the waiters whose deadline has come and is set again for the earliest of the others, so
+        a waiter fails at its own deadline (``call_later(timeout)`` from the wait's start), as with a
+        timer of its own."""
+        timer = self._timer
+        if timer is not None and self._timer_loop is loop and not timer.cancelled() and timer.when() <= deadline:
+            return
+        if timer is not None:
+            timer.cancel()
+        self._timer = loop.call_at(deadline, self._on_timer)
+        self._timer_loop = loop
 
-def _expire(fut: asyncio.Future, timeout: float) -> None:
-    if not fut.done():
-        fut.set_exception(TimeoutError(f"timed out after {timeout:g} s"))
+    def _on_timer(self) -> None:
+        timer = self._timer
+        assert timer is not None
+        due = timer.when()
+        self._timer = None
+        later = None
+        for _, fut, deadline, timeout in list(self._tick_waiters):
+            if deadline is None or fut.done():
+                continue
+            if deadline <= due:
+                fut.set_exception(TimeoutError(f"timed out after {timeout:g} s"))
+            elif later is None or deadline < later:
+                later = deadline
+        if later is not None and self._timer_loop is not None:
+            self._timer = self._timer_loop.call_at(later, self._on_timer)
