@@ -20,6 +20,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from quad_offboard.link.connection import MavlinkConnection, Message
+from quad_offboard.link.plausibility import absurd_reason, in_range
 from quad_offboard.link.samples import (
     SourceAge,
     TelemetrySample,
@@ -144,56 +145,16 @@ class TelemetryState:
         self._check_tick(now)
 
     def _absurd(self, mtype: str, msg: Message) -> bool:
-        """:meth:`_absurd_values`, answered at once for a message whose every value is in range (each
-        comparison ``-b <= v <= b`` is false for NaN and infinities, the quaternion's norm is the same sum):
-        only a message that fails it is looked at value by value, for the count and the message."""
-        if mtype == "ODOMETRY" and len(msg.q) == 4:
-            q0, q1, q2, q3 = msg.q
-            norm = math.sqrt(sum((q0 * q0, q1 * q1, q2 * q2, q3 * q3)))
-            if 0.5 <= norm <= 2.0 and -1e6 <= msg.x <= 1e6 and -1e6 <= msg.y <= 1e6 and -1e6 <= msg.z <= 1e6 \
-                    and -1e3 <= msg.vx <= 1e3 and -1e3 <= msg.vy <= 1e3 and -1e3 <= msg.vz <= 1e3 \
-                    and -2.0 <= q0 <= 2.0 and -2.0 <= q1 <= 2.0 and -2.0 <= q2 <= 2.0 and -2.0 <= q3 <= 2.0 \
-                    and -100.0 <= msg.rollspeed <= 100.0 and -100.0 <= msg.pitchspeed <= 100.0 \
-                    and -100.0 <= msg.yawspeed <= 100.0:
-                return False
-        elif mtype == "ATTITUDE":
-            if -100.0 <= msg.roll <= 100.0 and -100.0 <= msg.pitch <= 100.0 and -100.0 <= msg.yaw <= 100.0 \
-                    and -100.0 <= msg.rollspeed <= 100.0 and -100.0 <= msg.pitchspeed <= 100.0 \
-                    and -100.0 <= msg.yawspeed <= 100.0:
-                return False
-        elif mtype == "LOCAL_POSITION_NED":
-            if -1e6 <= msg.x <= 1e6 and -1e6 <= msg.y <= 1e6 and -1e6 <= msg.z <= 1e6 \
-                    and -1e3 <= msg.vx <= 1e3 and -1e3 <= msg.vy <= 1e3 and -1e3 <= msg.vz <= 1e3:
-                return False
-        return self._absurd_values(mtype, msg)
-
-    def _absurd_values(self, mtype: str, msg: Message) -> bool:
-        """A state message with a non-finite value, or one no flying vehicle has (a corrupted frame with
-        a valid CRC, a forged or buggy sender): dropped and counted in ``rejected``, so one bad datagram
-        costs one sample, not the flight (a stream of them starves the state: the telemetry watchdog
-        then fails safe). Limits: positions within 1000 km, speeds 1 km/s, angles and rates 100 rad(/s),
-        a quaternion of norm 0.5-2."""
-        if mtype in ("LOCAL_POSITION_NED", "ODOMETRY"):
-            values = (msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz)
-            bounds = (1e6, 1e6, 1e6, 1e3, 1e3, 1e3)
-        else:
-            values, bounds = (), ()
-        if mtype == "ATTITUDE":
-            values = (msg.roll, msg.pitch, msg.yaw, msg.rollspeed, msg.pitchspeed, msg.yawspeed)
-            bounds = (100.0,) * 6
-        elif mtype in ("ATTITUDE_QUATERNION", "ODOMETRY"):
-            q = (msg.q1, msg.q2, msg.q3, msg.q4) if mtype == "ATTITUDE_QUATERNION" else tuple(msg.q)
-            values = values + (*q, msg.rollspeed, msg.pitchspeed, msg.yawspeed)
-            bounds = bounds + (2.0,) * 4 + (100.0,) * 3
-            norm = math.sqrt(sum(v * v for v in q)) if all(math.isfinite(v) for v in q) else math.nan
-            if not 0.5 <= norm <= 2.0:
-                self.rejected[f"{mtype} bad quaternion"] += 1
-                return True
-        for v, b in zip(values, bounds):
-            if not (math.isfinite(v) and abs(v) <= b):
-                self.rejected[f"{mtype} {'non-finite' if not math.isfinite(v) else 'absurd'} value"] += 1
-                return True
-        return False
+        """A state message with a non-finite or impossible value (link/plausibility.py): dropped and
+        counted in ``rejected`` under its reason, so one bad datagram costs one sample, not the flight
+        (a stream of them starves the state: the telemetry watchdog then fails safe)."""
+        if in_range(mtype, msg):
+            return False
+        reason = absurd_reason(mtype, msg)
+        if reason is None:
+            return False
+        self.rejected[reason] += 1
+        return True
 
     def _out_of_order(self, mtype: str, msg: Message, now: float) -> bool:
         """A state message not newer than the state it would replace (the position for
