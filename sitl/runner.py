@@ -34,7 +34,7 @@ from sitl.flight_control import FlightController
 from sitl.handlers import HANDLERS
 from sitl.params import ParamTable
 from sitl.schedulers import LockstepState, PacingStats, run_lockstep, run_realtime
-from sitl.statustext import StatusTextChunker
+from sitl.statustext import StatusTextChunker, report_signing
 from sitl.streams import BUILDERS, TICK_BURST, Snapshot, StreamScheduler, autopilot_version, stream_rates_from_config
 from sitl.vehicle import TruthVehicle
 
@@ -339,22 +339,8 @@ class Sitl:
                     log.exception("error handling %s from %s", msg.get_type(), peer.addr)
             self.params.set_internal("bad_frames", sum(s.link.stats.bad_frames for s in self.links))
             if link.signing is not None and link.signing.rejected_ids:
-                self._report_signing(link, now)
+                report_signing(link, now, self._signing_said, self.statustext)
         self.flush_autopilot()
-
-    def _report_signing(self, link: Link, now: float) -> None:
-        """Say why frames were rejected by signing: a log line per (reason, message) as it happens, a
-        STATUSTEXT at most every 5 s per reason (the signing spec leaves the reply to the receiver)."""
-        st = link.signing
-        assert st is not None
-        for (reason, msg_id), n in st.rejected_ids.items():
-            name = mavlink.mavlink_map[msg_id].msgname if msg_id in mavlink.mavlink_map else f"id {msg_id}"
-            log.warning("signing: rejected %d %s frame(s) on link %s: %s", n, name, link.name, reason)
-            key = (link.name, reason)
-            if now - self._signing_said.get(key, -math.inf) >= 5.0:
-                self._signing_said[key] = now
-                self.statustext(M.MAV_SEVERITY_WARNING, f"Signing: {name} rejected, {reason}")
-        st.rejected_ids.clear()
 
     def for_us(self, target_system: int, target_component: int) -> bool:
         return target_system in (0, self.cfg.system_id) and target_component in (0, self.cfg.component_id)

@@ -3,6 +3,16 @@ id (MAVLink 2's ``id`` / ``chunk_seq`` extension), as PX4 and ArduPilot send lon
 
 from __future__ import annotations
 
+import logging
+import math
+from collections.abc import Callable
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from sitl.endpoint import Link
+
+log = logging.getLogger("sitl")
+
 #: STATUSTEXT's text field, in bytes
 CHUNK_BYTES = 50
 
@@ -24,3 +34,20 @@ class StatusTextChunker:
             if len(chunks[-1]) == CHUNK_BYTES:
                 chunks.append(b"")
         return (self._status_id if len(chunks) > 1 else 0), chunks
+
+
+def report_signing(link: Link, now: float, said: dict[tuple[str, str], float],
+                   statustext: Callable[[int, str], None]) -> None:
+    """Say why frames were rejected by signing on *link*: a log line per (reason, message) as it happens,
+    a STATUSTEXT at most every 5 s per reason (*said*: when each was last said; the signing spec leaves
+    the reply to the receiver)."""
+    st = link.signing
+    assert st is not None
+    for (reason, msg_id), n in st.rejected_ids.items():
+        name = mavlink.mavlink_map[msg_id].msgname if msg_id in mavlink.mavlink_map else f"id {msg_id}"
+        log.warning("signing: rejected %d %s frame(s) on link %s: %s", n, name, link.name, reason)
+        key = (link.name, reason)
+        if now - said.get(key, -math.inf) >= 5.0:
+            said[key] = now
+            statustext(mavlink.MAV_SEVERITY_WARNING, f"Signing: {name} rejected, {reason}")
+    st.rejected_ids.clear()
