@@ -380,6 +380,8 @@ class Sitl:
                 f"rejected setpoints {self.autopilot.rejected}")
         if self.lockstep:
             text += f"; lockstep advances {self.ls.advances} stale {self.ls.stale} repeated bursts {self.ls.repeats}"
+            if self._spin is not None:
+                text += f" polled answers {self._spin.answered} contended {self._spin.contended}"
         else:
             pc = self.pacing
             text += (f"; pacing late mean {pc.late_mean_s * 1e3:.3f} ms p99 {pc.late_p99_s * 1e3:.3f} ms "

@@ -25,10 +25,11 @@ T = TypeVar("T")
 
 #: Default polling budget per wait with two or more usable CPUs (wall s): several ticks' worth.
 DEFAULT_SPIN_S = 0.002
-#: A poll-and-yield round longer than this means the CPU went to another task (uncontended: ~5 us).
-CONTENDED_S = 5e-5
+#: A poll-and-yield round longer than this means the CPU went to another task (uncontended: ~5 us; a
+#: timer interrupt or a virtual-CPU hiccup stays well under it, a preemption by another task does not).
+CONTENDED_S = 2e-4
 #: Waits without polling after contention was seen (then polling is tried again).
-BACKOFF_WAITS = 500
+BACKOFF_WAITS = 50
 
 
 def usable_cpus() -> int:
