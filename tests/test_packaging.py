@@ -12,6 +12,7 @@ directory outside the checkout, with ``PYTHONPATH`` unset.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import re
@@ -126,10 +127,15 @@ def test_the_installed_package_is_the_one_imported(installed):
 
 
 def test_simulate_circle_from_elsewhere_matches_the_checkout(installed):
+    """The installed ``simulate`` on the plain path (``QUAD_OFFBOARD_NO_JIT=1``, the documented switch)
+    against the checkout's compiled one: the installed package runs without numba's kernels and gives
+    the same figures. Compiling the batch kernels cold in the new venv would cost half a minute and
+    check nothing the demo below does not: that flight runs the installed compiled path."""
     env, run = _venv_env(installed), installed["run"]
     out = _run([str(installed["venv"] / "bin" / "quad-offboard"), "simulate", "circle", "--json", "installed.json"],
-               cwd=run, env=env)
+               cwd=run, env={**env, "QUAD_OFFBOARD_NO_JIT": "1"})
     assert "simulate circle" in out.stdout and "max_error_m" in out.stdout
+    assert "compiled path unavailable (disabled by QUAD_OFFBOARD_NO_JIT=1)" in out.stderr
     got = json.loads((run / "installed.json").read_text())
     assert got["scenario"] == "circle" and got["diverged"] is False
     # the same run from the checkout: the bundled files are the checkout's, so the figures agree
@@ -165,10 +171,19 @@ def test_sitl_help_from_elsewhere(installed):
 
 def test_the_readme_demo_from_elsewhere(installed):
     """The installed app starts the installed SITL as a child and flies the circle over MAVLink on
-    127.0.0.1 (lockstep, so the figures do not depend on the machine's load)."""
+    127.0.0.1 (lockstep, so the figures do not depend on the machine's load), on the compiled path:
+    numba compiles the installed package's kernels into the new venv's own cache."""
     env, run = _venv_env(installed), installed["run"]
+    assert "QUAD_OFFBOARD_NO_JIT" not in env
     _run([str(installed["venv"] / "bin" / "quad-offboard"), "demo", "--lockstep", "--headless", "--log",
           str(run / "demo-log"), "--json", "demo.json"], cwd=run, env=env)
+    # numba keeps each source directory's kernels in <name>_<sha1 of its absolute path> (its
+    # user-provided cache locator): the controller step compiled from the installed files, not the checkout's
+    control = os.path.join(str(installed["site"]), "quad_offboard", "control")
+    digest_dirs = list((installed["tmp"] / "cache" / "quad-offboard" / "numba").iterdir())
+    assert len(digest_dirs) == 1, digest_dirs
+    kernels = digest_dirs[0] / f"control_{hashlib.sha1(control.encode()).hexdigest()}"
+    assert sorted(kernels.glob("fast_step.*.nbi")), sorted(p.name for p in digest_dirs[0].iterdir())
     doc = json.loads((run / "demo.json").read_text())
     assert doc["completed"] is True and doc["exit_code"] == 0 and doc["failsafe"] is None
     assert doc["scenario"] == "circle" and doc["diverged"] is False and doc["ticks"] > 0

@@ -6,6 +6,7 @@ SITL process in lockstep), and targets refused before anything moves."""
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import dataclasses
 import sys
 from pathlib import Path
@@ -20,10 +21,14 @@ from quad_offboard.api import (
     connect,
     run,
 )
+from quad_offboard.link import AutopilotSession, MavlinkConnection
+from quad_offboard.link.url import LinkError
 from quad_offboard.service.config import load_fly_config  # noqa: E402
 from quad_offboard.service.sitl_process import free_udp_port, running_sitl  # noqa: E402
 from quad_offboard.service.supervisor import SafetyConfig  # noqa: E402
 from sitl.link_peer import finish_peer, start_peer
+
+MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN = 246  # param1 = 2: the link peer's "shut down" (sitl/link_peer.py)
 
 FAST_CONNECT = dataclasses.replace(load_fly_config("default"), connect_timeout_s=1.0)
 
@@ -41,6 +46,22 @@ def test_no_autopilot_raises_connection_failed(tmp_path: Path) -> None:
     assert "no autopilot heartbeat" in (tmp_path / "fly.log").read_text()
 
 
+async def stop_peer(port: int) -> None:
+    """Ask the link peer sending to *port* to stop now (it then prints what it received)."""
+    async with contextlib.AsyncExitStack() as stack:
+        for attempt in range(100):  # the port is free once the app's connection task has closed it
+            try:
+                conn = await stack.enter_async_context(MavlinkConnection.open(f"udpin://127.0.0.1:{port}"))
+                break
+            except LinkError:
+                if attempt == 99:
+                    raise
+                await asyncio.sleep(0.05)
+        session = await stack.enter_async_context(AutopilotSession(conn, timesync_hz=0))
+        await session.wait_autopilot(timeout=10.0)
+        assert await session.command_long(MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN, 2) == 0
+
+
 @pytest.mark.slow
 def test_refused_arming_raises_command_refused(tmp_path: Path) -> None:
     port = free_udp_port()
@@ -53,6 +74,9 @@ def test_refused_arming_raises_command_refused(tmp_path: Path) -> None:
                 with pytest.raises(CommandRefused, match="refused to arm: MAV_RESULT_DENIED") as err:
                     await vehicle.takeoff(2.5)
                 assert err.value.code == 5
+            # the app has handed back and closed its socket: ask the peer to stop now and report what
+            # it received, rather than waiting out its 20 s lifetime (the bound for a slow machine)
+            await stop_peer(port)
         finally:
             proc, _ = await peer_start
         return await finish_peer(proc)
