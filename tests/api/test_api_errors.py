@@ -62,6 +62,7 @@ async def stop_peer(port: int) -> None:
         assert await session.command_long(MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN, 2) == 0
 
 
+@pytest.mark.realtime
 @pytest.mark.slow
 def test_refused_arming_raises_command_refused(tmp_path: Path) -> None:
     port = free_udp_port()

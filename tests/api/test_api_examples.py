@@ -81,6 +81,7 @@ def test_example_lockstep(name: str, flavour: str, tmp_path: Path) -> None:
     check_flight(name, flavour, proc, sitl_log, tmp_path)
 
 
+@pytest.mark.realtime
 @pytest.mark.slow
 @pytest.mark.parametrize(("name", "flavour"), REALTIME)
 def test_example_real_time(name: str, flavour: str, tmp_path: Path) -> None:

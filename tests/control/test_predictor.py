@@ -48,6 +48,7 @@ def test_rate_plant_prediction_is_the_rate_plant_model():
     assert np.abs(got - want).max() < 1e-9
 
 
+@pytest.mark.realtime
 @pytest.mark.slow
 def test_a_20_ms_link_each_way_flies_with_delay_compensation_and_tilts_without(tmp_path):
     cell = FaultCell(delay_ms=20.0, jitter_ms=5.0, scenario="circle", duration_s=10, controller="recommended")

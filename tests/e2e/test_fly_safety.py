@@ -131,6 +131,7 @@ def test_demo_on_sigterm_lands_and_stops_its_sitl(tmp_path):
     assert not _processes_with(f"--offboard-remote {port}"), "the SITL child must be stopped"
 
 
+@pytest.mark.realtime
 @pytest.mark.slow
 def test_real_time_flight_keeps_its_deadline_grid(sitl_factory, tmp_path):
     """Not lockstep: the SITL runs on the wall clock, the loop on absolute deadlines (no drift)."""

@@ -66,6 +66,7 @@ def test_lockstep_flight_through_10_percent_loss_both_ways_completes_with_no_row
     assert r.rms_error_last4s_m == clean.rms_error_last4s_m
 
 
+@pytest.mark.realtime
 @pytest.mark.slow
 def test_a_2_s_blackout_in_real_time_fails_safe_and_keeps_every_log_row(tmp_path):
     r = fly_through_impairment(FaultCell(blackouts=((6.0, 2.0),), scenario="circle", duration_s=12,

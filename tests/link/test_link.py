@@ -22,6 +22,9 @@ from quad_offboard.link import (
 )
 from sitl.link_peer import finish_peer, start_peer
 
+# the link peer streams on the wall clock: alone under pytest-xdist (tests/conftest.py)
+pytestmark = pytest.mark.realtime
+
 
 # ------------------------------------------------------------------------------- URLs
 @pytest.mark.parametrize(("url", "fragment"), [

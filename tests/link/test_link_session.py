@@ -21,6 +21,9 @@ from quad_offboard.link import (
 )
 from sitl.link_peer import finish_peer
 
+# the link peer's streams and the session's timeouts are on the wall clock: alone under pytest-xdist (tests/conftest.py)
+pytestmark = pytest.mark.realtime
+
 
 # --------------------------------------------------------------------- session behaviour
 @pytest.mark.slow

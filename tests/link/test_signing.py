@@ -165,6 +165,7 @@ def _ack(sock: socket.socket, rx: mavlink.MAVLink, command: int, timeout: float 
     return None
 
 
+@pytest.mark.realtime
 @pytest.mark.slow
 def test_the_sitl_requiring_signing_rejects_unsigned_wrong_and_replayed_commands_and_says_why(tmp_path):
     with run_sitl("--signing-key", _key_file(tmp_path), "--require-signing", gcs=False) as s:

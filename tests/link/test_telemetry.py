@@ -15,6 +15,9 @@ from quad_offboard.link import AutopilotSession, MavlinkConnection, TelemetrySta
 from quad_offboard.vehicle import euler_rates_to_body_rates
 from sitl.link_peer import STATE, finish_peer, start_peer
 
+# the link peer streams on the wall clock: alone under pytest-xdist (tests/conftest.py)
+pytestmark = pytest.mark.realtime
+
 S = STATE
 PHI, THETA, PSI = S["roll"], S["pitch"], S["yaw"]
 PQR = np.array([S["p"], S["q"], S["r"]])

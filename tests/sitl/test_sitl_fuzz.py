@@ -15,6 +15,9 @@ import pytest
 from _sitl_harness import Client, armed, param_int, run_sitl
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+# the SITL on the wall clock, then MAVSDK: alone under pytest-xdist (tests/conftest.py)
+pytestmark = pytest.mark.realtime
+
 M = mavlink
 N_GARBAGE = 300
 FLOOD_S = 1.0

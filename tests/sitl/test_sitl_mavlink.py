@@ -14,6 +14,9 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from quad_offboard.service.sitl_process import diagnostics
 
+# the SITL's streams on the wall clock: alone under pytest-xdist (tests/conftest.py)
+pytestmark = pytest.mark.realtime
+
 M = mavlink
 HOLD = (4 << 16) | (3 << 24)
 

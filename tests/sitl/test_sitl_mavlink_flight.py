@@ -11,6 +11,9 @@ import pytest
 from _sitl_harness import Client, armed, custom_main, run_sitl
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+# flights against the SITL on the wall clock: alone under pytest-xdist (tests/conftest.py)
+pytestmark = pytest.mark.realtime
+
 M = mavlink
 HOVER = 0.6 * 9.8 / 14.52
 HOLD = (4 << 16) | (3 << 24)

@@ -296,6 +296,7 @@ def test_a_crash_disarms_is_reported_and_blocks_arming():
     assert ap.arm(force=True).result == M.MAV_RESULT_DENIED
 
 
+@pytest.mark.realtime
 def test_link_sends_only_to_mavlink_peers_and_caps_their_number():
     link = Link("t", "127.0.0.1:0", "", 1, 1)
     socks = []
@@ -321,6 +322,7 @@ def test_link_sends_only_to_mavlink_peers_and_caps_their_number():
             s.close()
 
 
+@pytest.mark.realtime
 @pytest.mark.slow
 def test_quad_sitl_console_script_runs_for_a_simulated_duration():
     exe = Path(sys.executable).parent / "quad-sitl"
@@ -333,6 +335,7 @@ def test_quad_sitl_console_script_runs_for_a_simulated_duration():
     assert "sim 0.500 s" in out.stderr  # the summary line on exit
 
 
+@pytest.mark.realtime
 def test_lockstep_bursts_go_to_the_controllers_link_and_the_gcs_keeps_its_streams():
     from sitl.runner import Sitl
 

@@ -16,6 +16,9 @@ from pathlib import Path
 import pytest
 from _sitl_harness import parent_death_signal, run_sitl
 
+# the SITL runs on the wall clock and MAVProxy's own timeouts apply: alone under pytest-xdist (tests/conftest.py)
+pytestmark = pytest.mark.realtime
+
 #: mavproxy.py of the environment running the tests (the venv's bin/), else from PATH
 MAVPROXY = str(Path(sys.executable).parent / "mavproxy.py")
 if not Path(MAVPROXY).exists():

@@ -24,6 +24,9 @@ from mavsdk.asyncio.plugins.offboard import (  # noqa: E402
 )
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync  # noqa: E402
 
+# the SITL runs on the wall clock and MAVSDK's own timeouts apply: alone under pytest-xdist (tests/conftest.py)
+pytestmark = pytest.mark.realtime
+
 HOVER = 0.6 * 9.8 / 14.52  # hover throttle of the paper vehicle (docs/interfaces.md)
 OFFBOARD_MAIN = 6
 

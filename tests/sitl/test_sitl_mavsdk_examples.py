@@ -24,6 +24,9 @@ from mavsdk.asyncio.plugins.offboard import (  # noqa: E402
 )
 from mavsdk.asyncio.plugins.telemetry import FlightMode, TelemetryAsync  # noqa: E402
 
+# the SITL runs on the wall clock and MAVSDK's own timeouts apply: alone under pytest-xdist (tests/conftest.py)
+pytestmark = pytest.mark.realtime
+
 SPEED = 2.0  # simulated seconds per wall second: the flow's timers are in simulated time
 
 

@@ -7,6 +7,9 @@ import pytest
 from _sitl_harness import Client, armed, run_sitl
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+# the SITL on the wall clock: alone under pytest-xdist (tests/conftest.py)
+pytestmark = pytest.mark.realtime
+
 M = mavlink
 FORCE = 21196  # ARM_DISARM param2: force
 
