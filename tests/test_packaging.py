@@ -43,7 +43,10 @@ def _run(cmd: list[str], *, cwd: Path, env: dict[str, str], check: bool = True) 
 
 
 def _clean_env(**extra: str) -> dict[str, str]:
-    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "PYTHONHOME", "VIRTUAL_ENV")}
+    # NUMBA_CACHE_DIR too: quad_offboard.jit sets it in this process when first imported, and the new
+    # venv's kernels go to its own cache (XDG_CACHE_HOME below)
+    env = {k: v for k, v in os.environ.items()
+           if k not in ("PYTHONPATH", "PYTHONHOME", "VIRTUAL_ENV", "NUMBA_CACHE_DIR")}
     env.update(extra)
     return env
 

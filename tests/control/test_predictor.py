@@ -51,7 +51,8 @@ def test_rate_plant_prediction_is_the_rate_plant_model():
 @pytest.mark.realtime
 @pytest.mark.slow
 def test_a_20_ms_link_each_way_flies_with_delay_compensation_and_tilts_without(tmp_path):
-    cell = FaultCell(delay_ms=20.0, jitter_ms=5.0, scenario="circle", duration_s=10, controller="recommended")
+    # without compensation the vehicle tilts past the limit within 2 s of the circle: 6 s flown with it
+    cell = FaultCell(delay_ms=20.0, jitter_ms=5.0, scenario="circle", duration_s=6, controller="recommended")
     off_cfg = tmp_path / "off.yaml"
     off_cfg.write_text("delay_compensation: off\n")
     on = fly_through_impairment(cell, tmp_path / "on")

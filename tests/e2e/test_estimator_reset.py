@@ -134,7 +134,8 @@ def test_sitl_estimator_reset_mid_circle_is_flown_through(tmp_path):
     ideal = tmp_path / "ideal.yaml"
     ideal.write_text("physics:\n  motor_tau_s: 0.0\n")
     docs = {}
-    for mode in ("rebase", "ignore"):
+    # re-based, the whole circle (its figures are simulate's); ignored, 2 s past the reset show its effect
+    for mode, duration in (("rebase", ()), ("ignore", ("--duration", "10"))):
         cfg = tmp_path / f"{mode}.yaml"
         cfg.write_text(f"estimator_reset: {mode}\nsafety:\n  telemetry_timeout_s: 1.0\n")
         sitl = start_sitl(str(path), lockstep=True, extra=("--config", str(ideal)),
@@ -142,7 +143,7 @@ def test_sitl_estimator_reset_mid_circle_is_flown_through(tmp_path):
         try:
             proc = subprocess.run([sys.executable, "-m", "quad_offboard", "fly", "--connect", sitl.url,
                                    "--scenario", str(path), "--lockstep", "--headless", "--end", "hold",
-                                   "--config", str(cfg), "--json", str(tmp_path / f"{mode}.json")],
+                                   "--config", str(cfg), "--json", str(tmp_path / f"{mode}.json"), *duration],
                                   capture_output=True, text=True, timeout=180, stdin=subprocess.DEVNULL)
         finally:
             sitl.stop()
