@@ -7,8 +7,9 @@ configuration resolver) sit in ``tests/`` itself.
 This file sits in ``tests/`` without an ``__init__.py``, so pytest puts ``tests/`` on ``sys.path``
 and the helper modules here (``_sitl_harness``, ``_virtual_time``) import from every area.
 
-The suite runs on two pytest-xdist workers (``-n 2 --dist loadfile`` in pyproject.toml; ``-p no:xdist`` or
-``-n 0`` runs it in one process). Tests marked ``realtime`` run on the wall clock (a SITL or a link peer not in
+The suite runs on two pytest-xdist workers (``-n 2 --dist loadgroup`` in pyproject.toml; ``-n 0`` runs it
+in one process). Tests go to whichever worker is free, except that the tests of a module sharing a
+module-scoped fixture (the built wheel, a SITL) stay together, in order, on one worker. Tests marked ``realtime`` run on the wall clock (a SITL or a link peer not in
 lockstep, MAVSDK, MAVProxy): a second worker loading the cores would stall them the way a busy machine
 does, so each runs alone. The workers share a readers-writer lock on a file: a realtime test takes it
 exclusively, every other test shared; both pass a turnstile first, so a waiting realtime test is not
@@ -31,6 +32,16 @@ from quad_offboard.vehicle.params import VehicleParams, load_vehicle
 def params() -> VehicleParams:
     """The paper's vehicle (config/vehicles/paper.yaml, §4.1): the estimated parameters most tests design for."""
     return load_vehicle("paper")
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """One xdist group per module whose tests share a fixture wider than a test (``--dist loadgroup``)."""
+    for item in items:
+        defs = getattr(item, "_fixtureinfo", None)
+        if defs is None:
+            continue
+        if any(d[-1].scope in ("class", "module", "package") for d in defs.name2fixturedefs.values()):
+            item.add_marker(pytest.mark.xdist_group(item.module.__name__))
 
 
 def _lock_dir(config: pytest.Config) -> Path | None:
