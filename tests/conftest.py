@@ -9,11 +9,11 @@ and the helper modules here (``_sitl_harness``, ``_virtual_time``) import from e
 
 The suite runs on two pytest-xdist workers (``-n 2 --dist loadgroup`` in pyproject.toml; ``-n 0`` runs it
 in one process). Tests go to whichever worker is free, except that the tests of a module sharing a
-module-scoped fixture (the built wheel, a SITL) stay together, in order, on one worker. Tests marked ``realtime`` run on the wall clock (a SITL or a link peer not in
-lockstep, MAVSDK, MAVProxy): a second worker loading the cores would stall them the way a busy machine
-does, so each runs alone. The workers share a readers-writer lock on a file: a realtime test takes it
-exclusively, every other test shared; both pass a turnstile first, so a waiting realtime test is not
-starved by a stream of shared holders.
+module-scoped fixture (the built wheel, a SITL) stay together, in order, on one worker. Tests marked
+``realtime`` run on the wall clock (a SITL or a link peer not in lockstep, MAVSDK, MAVProxy): a second
+worker loading the cores would stall them the way a busy machine does, so each runs alone. The workers
+share a readers-writer lock on a file: a realtime test takes it exclusively, every other test shared;
+both pass a turnstile first, so a waiting realtime test is not starved by a stream of shared holders.
 """
 
 from __future__ import annotations
