@@ -7,13 +7,14 @@ configuration resolver) sit in ``tests/`` itself.
 This file sits in ``tests/`` without an ``__init__.py``, so pytest puts ``tests/`` on ``sys.path``
 and the helper modules here (``_sitl_harness``, ``_virtual_time``) import from every area.
 
-The suite runs on two pytest-xdist workers (``-n 2 --dist loadgroup`` in pyproject.toml; ``-n 0`` runs it
-in one process). Tests go to whichever worker is free, except that the tests of a module sharing a
-module-scoped fixture (the built wheel, a SITL) stay together, in order, on one worker. Tests marked
+The suite runs on two pytest-xdist workers (``-n 2 --dist loadfile`` in pyproject.toml; ``-n 0`` runs it in
+one process), each taking a whole test file at a time, so module fixtures are made once. Tests marked
 ``realtime`` run on the wall clock (a SITL or a link peer not in lockstep, MAVSDK, MAVProxy): a second
 worker loading the cores would stall them the way a busy machine does, so each runs alone. The workers
 share a readers-writer lock on a file: a realtime test takes it exclusively, every other test shared;
 both pass a turnstile first, so a waiting realtime test is not starved by a stream of shared holders.
+A worker keeps the exclusive lock from one realtime test to the next it runs, so a file of them is one
+wait for the other worker, not one per test.
 """
 
 from __future__ import annotations
@@ -32,16 +33,6 @@ from quad_offboard.vehicle.params import VehicleParams, load_vehicle
 def params() -> VehicleParams:
     """The paper's vehicle (config/vehicles/paper.yaml, §4.1): the estimated parameters most tests design for."""
     return load_vehicle("paper")
-
-
-def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
-    """One xdist group per module whose tests share a fixture wider than a test (``--dist loadgroup``)."""
-    for item in items:
-        defs = getattr(item, "_fixtureinfo", None)
-        if defs is None:
-            continue
-        if any(d[-1].scope in ("class", "module", "package") for d in defs.name2fixturedefs.values()):
-            item.add_marker(pytest.mark.xdist_group(item.module.__name__))
 
 
 def _lock_dir(config: pytest.Config) -> Path | None:
@@ -66,11 +57,28 @@ def _cores(lock_dir: Path, exclusive: bool) -> Iterator[None]:
             fcntl.flock(cores, fcntl.LOCK_UN)
 
 
+#: the exclusive lock this worker keeps while it runs consecutive realtime tests
+_held: contextlib.ExitStack | None = None
+
+
+def _realtime(item: pytest.Item | None) -> bool:
+    return item is not None and item.get_closest_marker("realtime") is not None
+
+
 @pytest.hookimpl(wrapper=True)
 def pytest_runtest_protocol(item: pytest.Item, nextitem: pytest.Item | None):
     """Setup, call and teardown of a realtime test with no other test running (see the module doc)."""
+    global _held
     lock_dir = _lock_dir(item.config)
     if lock_dir is None:
         return (yield)
-    with _cores(lock_dir, exclusive=item.get_closest_marker("realtime") is not None):
+    exclusive = _realtime(item)
+    if _held is None:
+        _held = contextlib.ExitStack()
+        _held.enter_context(_cores(lock_dir, exclusive))
+    try:
         return (yield)
+    finally:
+        if not (exclusive and _realtime(nextitem)):
+            _held.close()
+            _held = None
