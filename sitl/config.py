@@ -65,14 +65,14 @@ class LockstepConfig:
             raise ConfigError("lockstep.release_s and lockstep.keepalive_s must be positive")
         if self.spin_s is not None and not 0.0 <= self.spin_s <= 0.1:
             raise ConfigError(f"lockstep.spin_s: {self.spin_s} s is outside [0, 0.1] (0: never poll)")
+        for start, dur in self.blackouts_s:
+            if not (start >= 0 and dur > 0):
+                raise ConfigError(f"lockstep.blackouts_s: ({start}, {dur}) needs start >= 0 and duration > 0 (s)")
 
     @property
     def spin_budget_s(self) -> float:
         """The polling budget in use (``spin_s``, or its default for this machine)."""
         return default_spin_s(self.spin_s)
-        for start, dur in self.blackouts_s:
-            if not (start >= 0 and dur > 0):
-                raise ConfigError(f"lockstep.blackouts_s: ({start}, {dur}) needs start >= 0 and duration > 0 (s)")
 
     def in_blackout(self, scenario_t: float | None) -> bool:
         """Is scenario time *scenario_t* (None: not started) inside a blackout window?"""
