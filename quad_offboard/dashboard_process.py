@@ -50,9 +50,17 @@ def child_main(stream=None) -> int:
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     # drawing yields the cores to the flight and the SITL: on two cores it otherwise takes its 2-5 ms a
-    # frame from one of them
-    with contextlib.suppress(OSError):
-        os.nice(10)
+    # frame from one of them. SCHED_IDLE rather than a nice value: a waking ordinary task preempts an
+    # idle-policy one at once, where a nice-10 task may finish its slice first (measured under tmux:
+    # loop jitter p99 0.4-4 ms with nice 10)
+    idle = getattr(os, "SCHED_IDLE", None)
+    try:
+        if idle is None:
+            raise OSError("no SCHED_IDLE")
+        os.sched_setscheduler(0, idle, os.sched_param(0))
+    except OSError:
+        with contextlib.suppress(OSError):
+            os.nice(10)
     fd = (stream or sys.stdin.buffer).fileno()
     console = Console()
     buf = bytearray()
