@@ -9,7 +9,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 from quad_offboard.config import ConfigError, build_dataclass, load_yaml, resolve_config
-from quad_offboard.link.polling import default_spin_s
+from quad_offboard.link.polling import check_spin_s, default_spin_s
 from sitl.endpoint import parse_hostport
 from sitl.flight_control import FlightControlGains, gains_from_dict
 from sitl.streams import stream_rates_from_config
@@ -63,8 +63,7 @@ class LockstepConfig:
         check_period(self.period_s, "lockstep.period_s")
         if self.release_s <= 0 or self.keepalive_s <= 0:
             raise ConfigError("lockstep.release_s and lockstep.keepalive_s must be positive")
-        if self.spin_s is not None and not 0.0 <= self.spin_s <= 0.1:
-            raise ConfigError(f"lockstep.spin_s: {self.spin_s} s is outside [0, 0.1] (0: never poll)")
+        check_spin_s(self.spin_s, "lockstep.spin_s")
         for start, dur in self.blackouts_s:
             if not (start >= 0 and dur > 0):
                 raise ConfigError(f"lockstep.blackouts_s: ({start}, {dur}) needs start >= 0 and duration > 0 (s)")

@@ -203,10 +203,10 @@ def fly_request(req: FlyRequest) -> FlightResult:
                 raise
             return exc.result
 
-    from quad_offboard.service.timing import lockstep_spin_s
+    from quad_offboard.link.polling import default_spin_s
 
     try:
-        return run(main(), lockstep_spin_s(req.cfg.lockstep_spin_s) if req.lockstep else 0.0)
+        return run(main(), default_spin_s(req.cfg.lockstep_spin_s) if req.lockstep else 0.0)
     except TimeoutError as exc:  # a link-level timeout that escaped the runner
         log.error("link timeout: %s", exc)
         raise SystemExit(EXIT_LINK_LOST) from exc

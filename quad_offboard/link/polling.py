@@ -21,6 +21,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TypeVar
 
+from quad_offboard.config import ConfigError
+
 T = TypeVar("T")
 
 #: Default polling budget per wait with two or more usable CPUs (wall s): several ticks' worth.
@@ -30,6 +32,12 @@ DEFAULT_SPIN_S = 0.002
 CONTENDED_S = 2e-4
 #: Waits without polling after contention was seen (then polling is tried again).
 BACKOFF_WAITS = 50
+
+
+def check_spin_s(spin_s: float | None, where: str) -> None:
+    """A configured polling budget must be None (the default) or within [0, 0.1] s."""
+    if spin_s is not None and not 0.0 <= spin_s <= 0.1:
+        raise ConfigError(f"{where}: {spin_s:g} s is outside [0, 0.1] (0: never poll)")
 
 
 def usable_cpus() -> int:

@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import Literal
 
 from quad_offboard.config import ConfigError, build_dataclass, load_yaml, resolve_config
+from quad_offboard.link.polling import check_spin_s
 from quad_offboard.service.outputs import OutputKind, OutputLimits
 from quad_offboard.service.supervisor import SafetyConfig
 
@@ -88,8 +89,7 @@ class FlyConfig:
         if not 0.0 <= self.delay_compensation_min_ms <= 1000.0:
             raise ConfigError("delay_compensation_min_ms: must be in [0, 1000], got "
                               f"{self.delay_compensation_min_ms:g}")
-        if self.lockstep_spin_s is not None and not 0.0 <= self.lockstep_spin_s <= 0.1:
-            raise ConfigError(f"lockstep_spin_s: {self.lockstep_spin_s:g} s is outside [0, 0.1] (0: never poll)")
+        check_spin_s(self.lockstep_spin_s, "lockstep_spin_s")
         if self.telemetry_hz <= 0:
             raise ConfigError(f"telemetry_hz: must be positive, got {self.telemetry_hz:g}")
         if self.prearm_stream_s < 1.0:

@@ -43,17 +43,9 @@ LOCKSTEP_RESEND_S = 0.02
 
 def position_in_scenario(x_local: np.ndarray, origin: np.ndarray) -> np.ndarray:
     """x_scenario = x_local - origin_local_ned (positions only; attitude and rates unchanged)."""
-    x = np.asarray(x_local, dtype=float)
-    if x.ndim != 1 or len(x) < 3 or type(origin) is not np.ndarray or origin.shape != (3,):
-        x = np.array(x)  # anything but a state vector and a 3-vector origin: as numpy broadcasts it
-        x[0:3] -= origin
-        return x
-    v = x.tolist()  # on floats: one array out, not a copy, a slice and an in-place subtraction
-    o = origin.tolist()
-    v[0] -= o[0]
-    v[1] -= o[1]
-    v[2] -= o[2]
-    return np.array(v)
+    x = np.array(x_local, dtype=float)
+    x[0:3] -= origin
+    return x
 
 
 class ControlLoop:

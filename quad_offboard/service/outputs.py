@@ -70,13 +70,10 @@ class Setpoint:
 
 def _finite_floats(u: np.ndarray) -> list[float]:
     """The 4 entries of u as floats (ValueError for another size, :class:`NonFiniteSetpoint` for NaN/Inf)."""
-    if type(u) is np.ndarray and u.shape == (4,) and u.dtype == np.float64:
-        values = u.tolist()  # the controller's own output: no conversion needed
-    else:
-        a = np.asarray(u, dtype=float).reshape(-1)
-        if a.shape != (4,):
-            raise ValueError(f"plant input must have 4 entries, got shape {a.shape}")
-        values = a.tolist()
+    a = np.asarray(u, dtype=float).reshape(-1)
+    if a.shape != (4,):
+        raise ValueError(f"plant input must have 4 entries, got shape {a.shape}")
+    values = a.tolist()
     u0, u1, u2, u3 = values
     if not (math.isfinite(u0) and math.isfinite(u1) and math.isfinite(u2) and math.isfinite(u3)):
         raise NonFiniteSetpoint(f"non-finite plant input u = {values}")
@@ -92,12 +89,10 @@ def actuator_controls(u: np.ndarray, p: VehicleParams, limits: OutputLimits | No
     """u = [F_z, M_x, M_y, M_z] -> SET_ACTUATOR_CONTROL_TARGET group-0 controls (docs/interfaces.md)."""
     limits = limits or OutputLimits()
     c_roll, c_pitch, c_yaw, c_thrust = wrench_to_actuator_values(*_finite_floats(u), p)
-    # _clip written out (once per tick on the output path)
-    roll = min(max(c_roll, -1.0), 1.0)
-    pitch = min(max(c_pitch, -1.0), 1.0)
-    yaw = min(max(c_yaw, -1.0), 1.0)
-    thrust = min(max(c_thrust, limits.thrust_min), limits.thrust_max)
-    s0, s1, s2, s3 = roll != c_roll, pitch != c_pitch, yaw != c_yaw, thrust != c_thrust
+    roll, s0 = _clip(c_roll, -1.0, 1.0)
+    pitch, s1 = _clip(c_pitch, -1.0, 1.0)
+    yaw, s2 = _clip(c_yaw, -1.0, 1.0)
+    thrust, s3 = _clip(c_thrust, limits.thrust_min, limits.thrust_max)
     controls = (roll, pitch, yaw, thrust, 0.0, 0.0, 0.0, 0.0)
     return Setpoint(kind="thrust-torque", normalised=np.array([roll, pitch, yaw, thrust]),
                     saturated=(s3, s0, s1, s2), controls=controls)
@@ -143,8 +138,7 @@ def encode_setpoint(mav, sp: Setpoint, target_system: int, target_component: int
                     time_boot_ms: int, time_usec: int):
     """Build the pymavlink message for *sp* with the connection's codec *mav* (``MAVLink`` object)."""
     norm = sp.normalised
-    values = (norm.tolist() if type(norm) is np.ndarray and norm.ndim == 1 else
-              np.asarray(norm, dtype=float).ravel().tolist())
+    values = np.asarray(norm, dtype=float).ravel().tolist()
     if not (all(map(math.isfinite, values)) and all(map(math.isfinite, sp.controls))):
         raise NonFiniteSetpoint(f"non-finite setpoint {sp}")  # belt and braces: never a NaN on the wire
     if sp.kind == "thrust-torque":

@@ -96,13 +96,11 @@ def check_state(x_local: np.ndarray, origin_local: np.ndarray, cfg: SafetyConfig
                 in_scenario: bool) -> Trigger | None:
     """Geofence, altitude window, tilt and finiteness of x_p (local NED, Euler angles in rad)."""
     # on floats (the control loop calls this every tick; numpy on a 12-vector costs more than the checks)
-    x = x_local.tolist() if type(x_local) is np.ndarray and x_local.ndim == 1 else \
-        np.asarray(x_local, dtype=float).tolist()
+    x = np.asarray(x_local, dtype=float).ravel().tolist()
     if not all(map(math.isfinite, x)):
         bad = [i for i, v in enumerate(x) if not math.isfinite(v)]
         return Trigger("nonfinite", f"non-finite state entries {bad} in telemetry", cfg.on_nonfinite)
-    o = origin_local.tolist() if type(origin_local) is np.ndarray and origin_local.shape == (3,) else \
-        np.broadcast_to(np.asarray(origin_local, dtype=float), (3,)).tolist()  # as numpy broadcasts it
+    o = np.broadcast_to(np.asarray(origin_local, dtype=float), (3,)).tolist()  # as numpy broadcasts it
     rel = (x[0] - o[0], x[1] - o[1], x[2] - o[2])
     hx, hy = cfg.geofence_half_extent_m
     if abs(rel[0]) > hx or abs(rel[1]) > hy:

@@ -36,7 +36,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from quad_offboard.link import polling
 from quad_offboard.link.polling import SpinWait
 
 #: Spin margin before a deadline on a loop whose selector has microsecond timeouts (select.select).
@@ -62,11 +61,6 @@ class PollingSelector(selectors.SelectSelector):
 
     def select(self, timeout: float | None = None) -> list:
         return self.spin.wait(self._poll, self._sleep, timeout)
-
-
-def lockstep_spin_s(configured: float | None) -> float:
-    """The lockstep polling budget: *configured*, or 2 ms with two or more CPUs (one CPU: 0)."""
-    return polling.default_spin_s(configured)
 
 
 def lockstep_event_loop(spin_s: float) -> asyncio.AbstractEventLoop:

@@ -102,7 +102,7 @@ def actuate(u_cmd: np.ndarray, p: VehicleParams, efficiency: np.ndarray) -> tupl
 def divergence(x: np.ndarray) -> str | None:
     """Why the state *x* counts as diverged (None if it does not)."""
     # on floats: called every tick by the loops, where numpy on a 12-vector costs more than the tests
-    v = x.tolist() if type(x) is np.ndarray and x.ndim == 1 else np.asarray(x, dtype=float).ravel().tolist()
+    v = np.asarray(x, dtype=float).ravel().tolist()
     if not all(map(math.isfinite, v)):
         return "non-finite state"
     if max(abs(v[0]), abs(v[1]), abs(v[2])) > MAX_POSITION_M:

@@ -14,9 +14,9 @@ import time
 import pytest
 
 from quad_offboard.config import ConfigError
-from quad_offboard.link.polling import DEFAULT_SPIN_S, SpinWait
+from quad_offboard.link.polling import DEFAULT_SPIN_S, SpinWait, default_spin_s
 from quad_offboard.service.config import FlyConfig
-from quad_offboard.service.timing import PollingSelector, lockstep_event_loop, lockstep_spin_s
+from quad_offboard.service.timing import PollingSelector, lockstep_event_loop
 from sitl.config import LockstepConfig
 
 
@@ -92,8 +92,8 @@ def test_a_lockstep_event_loop_runs_coroutines_and_timers():
 
 
 def test_the_polling_budgets_are_checked_configuration():
-    assert lockstep_spin_s(0.0) == 0.0 and lockstep_spin_s(0.001) == 0.001
-    assert lockstep_spin_s(None) in (0.0, DEFAULT_SPIN_S)
+    assert default_spin_s(0.0) == 0.0 and default_spin_s(0.001) == 0.001
+    assert default_spin_s(None) in (0.0, DEFAULT_SPIN_S)
     assert LockstepConfig(spin_s=0.0).spin_budget_s == 0.0
     assert LockstepConfig().spin_budget_s in (0.0, DEFAULT_SPIN_S)
     with pytest.raises(ConfigError, match="lockstep.spin_s"):
